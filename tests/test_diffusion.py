@@ -1,0 +1,181 @@
+import pytest
+import torch
+
+from torchrl_tdp.diffusion import (
+    DiffusionSchedule,
+    GuideConfig,
+    condition_first_state,
+    denoising_path,
+    full_schedule,
+    plan_levels,
+    refinement_schedule,
+    reverse_step,
+    sample_training_levels,
+    temporal_levels,
+    triangular_schedule,
+    uniform_levels,
+)
+
+
+def test_alpha_bar_strictly_decreasing():
+    sched = DiffusionSchedule(20)
+    abar = sched.alphas_cumprod
+    assert abar[0] == 1.0
+    assert bool((abar[1:] < abar[:-1]).all())
+    assert 0 < abar[-1] < 1e-3
+
+
+def test_q_sample_extremes():
+    sched = DiffusionSchedule(50)
+    x0 = torch.randn(4000, 2, 3) * 3 + 5
+    noise = torch.randn_like(x0)
+    assert torch.equal(sched.q_sample(x0, torch.zeros(4000, 2, dtype=torch.long), noise), x0)
+    xk = sched.q_sample(x0, torch.full((4000, 2), 50), noise)
+    assert abs(float(xk.mean())) < 0.05 and abs(float(xk.std()) - 1) < 0.05
+
+
+def test_posterior_matches_closed_form():
+    sched = DiffusionSchedule(10)
+    betas, abar = sched.betas.double(), sched.alphas_cumprod.double()
+    x0, xt = torch.randn(1, 5, 2), torch.randn(1, 5, 2)
+    levels = torch.tensor([[1, 3, 5, 7, 10]])
+    mean, var = sched.posterior(x0, xt, levels, levels - 1)
+    for i, l in enumerate(levels[0].tolist()):
+        c0 = betas[l] * abar[l - 1].sqrt() / (1 - abar[l])
+        ct = (1 - betas[l]).sqrt() * (1 - abar[l - 1]) / (1 - abar[l])
+        v = betas[l] * (1 - abar[l - 1]) / (1 - abar[l])
+        torch.testing.assert_close(mean[0, i].double(), c0 * x0[0, i].double() + ct * xt[0, i].double(), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(var[0, i, 0].double(), v, rtol=1e-5, atol=1e-7)
+    # a position that does not move keeps x exactly
+    mean, var = sched.posterior(x0, xt, levels, levels)
+    assert torch.equal(mean, xt) and bool((var == 0).all())
+
+
+def test_strided_posterior_composes_ddpm_steps():
+    sched = DiffusionSchedule(10)
+    abar = sched.alphas_cumprod.double()
+    x0, xt = torch.randn(1, 1, 1).double(), torch.randn(1, 1, 1).double()
+    mean, var = sched.posterior(x0.float(), xt.float(), torch.tensor([[6]]), torch.tensor([[2]]))
+    # q(x_2 | x_6, x0) from Bayes on Gaussians
+    a = abar[6] / abar[2]
+    expected_var = (1 - abar[2]) * (1 - a) / (1 - abar[6])
+    torch.testing.assert_close(var.double().squeeze(), expected_var, rtol=1e-4, atol=1e-7)
+
+
+def test_layouts_exact_values():
+    assert uniform_levels(3, 4).tolist() == [3, 3, 3, 3]
+    assert temporal_levels(2, 5, 3, 10).tolist() == [2, 5, 8, 10, 10]
+    assert temporal_levels(torch.tensor([0, 1]), 3, 2, 10).tolist() == [[0, 2, 4], [1, 3, 5]]
+    assert temporal_levels(0, 6, 2, 10, positions_per_level=2).tolist() == [0, 0, 2, 2, 4, 4]
+    assert plan_levels(4, 2, 8).tolist() == [0, 2, 4, 6]
+
+
+def test_triangular_stages_end_at_i_kappa():
+    H, kappa, K = 4, 2, 8
+    stages = triangular_schedule(H, kappa, K)
+    assert [s.append for s in stages] == [1, 1, 1, 1]
+    assert sum(len(s.steps) for s in stages) == K
+    ends = [s.steps[-1][1].tolist() for s in stages]
+    assert ends == [[6], [4, 6], [2, 4, 6], [0, 2, 4, 6]]
+    assert stages[0].steps[0][0].tolist() == [8]
+    # each step lowers every position by one
+    for s in stages:
+        for lv, nxt in s.steps:
+            assert bool(((lv - nxt) == 1).all())
+
+
+def test_triangular_inverse_layout_grows_by_pairs():
+    stages = triangular_schedule(4, 4, 8, positions_per_level=2)
+    assert [s.append for s in stages] == [2, 2]
+    assert sum(len(s.steps) for s in stages) == 8
+    assert stages[-1].steps[-1][1].tolist() == [0, 0, 4, 4]
+
+
+def test_refinement_shifts_appends_and_lowers_by_kappa():
+    H, kappa, K = 4, 2, 8
+    stage = refinement_schedule(H, kappa, K)
+    assert stage.append == 1
+    assert len(stage.steps) == kappa
+    assert stage.steps[0][0].tolist() == [2, 4, 6, 8]
+    assert stage.steps[-1][1].tolist() == [0, 2, 4, 6]
+    inv = refinement_schedule(4, 4, 8, positions_per_level=2)
+    assert inv.steps[0][0].tolist() == [0, 4, 4, 8]
+    assert inv.steps[-1][1].tolist() == [0, 0, 4, 4]
+    assert len(inv.steps) == 4
+
+
+def test_denoising_path_strides_and_arrives_together():
+    steps = denoising_path(torch.tensor([10, 4]), torch.tensor([0, 0]), stride=3)
+    assert len(steps) == 4
+    assert steps[-1][1].tolist() == [0, 0]
+    assert [s[1].tolist() for s in steps] == [[9, 4], [6, 4], [3, 3], [0, 0]]
+    for lv, nxt in steps:
+        assert bool(((lv - nxt) <= 3).all())
+    assert len(full_schedule(8, 20).steps) == 20
+    assert len(full_schedule(8, 20, stride=4).steps) == 5
+    with pytest.raises(ValueError, match="raise"):
+        denoising_path(torch.tensor([1]), torch.tensor([2]))
+
+
+def test_training_levels_layouts():
+    g = torch.Generator().manual_seed(0)
+    lv = sample_training_levels(256, 6, 10, 2, "temporal", generator=g)
+    assert bool((lv[:, 0] >= 1).all()) and bool((lv <= 10).all())
+    diffs = lv[:, 1:] - lv[:, :-1]
+    assert bool(((diffs == 2) | (lv[:, 1:] == 10)).all())
+    mixed = sample_training_levels(2000, 6, 10, 2, "mixed", 0.5, generator=g)
+    uniform_rows = (mixed == mixed[:, :1]).all(-1).float().mean()
+    assert 0.4 < float(uniform_rows) < 0.7
+    with pytest.raises(ValueError, match="unknown layout"):
+        sample_training_levels(1, 1, 10, 1, "zigzag")
+
+
+class _Oracle(torch.nn.Module):
+    """Perfect epsilon predictor for data concentrated at x0 = target."""
+
+    def __init__(self, sched, target):
+        super().__init__()
+        self.sched, self.target = sched, target
+
+    def forward(self, x, levels):
+        return self.sched.predict_eps(x, levels, self.target.expand_as(x))
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_reverse_steps_reach_the_data(sampler):
+    sched = DiffusionSchedule(20)
+    target = torch.tensor([1.5, -0.5])
+    x = torch.randn(8, 4, 2)
+    g = torch.Generator().manual_seed(1)
+    for lv, nxt in full_schedule(4, 20, stride=1 if sampler == "ddpm" else 5).steps:
+        x = reverse_step(_Oracle(sched, target), sched, x, lv, nxt, sampler=sampler, generator=g)
+    torch.testing.assert_close(x, target.expand_as(x), atol=1e-4, rtol=0)
+
+
+def test_reverse_step_keeps_static_positions_and_condition():
+    sched = DiffusionSchedule(10)
+    x = torch.randn(3, 4, 2)
+    state = torch.randn(3, 1)
+    cond = lambda z: condition_first_state(z, state)  # noqa: E731
+    lv, nxt = torch.tensor([2, 4, 6, 6]), torch.tensor([1, 3, 5, 6])
+    out = reverse_step(_Oracle(sched, torch.zeros(2)), sched, x, lv, nxt, condition=cond)
+    assert torch.equal(out[:, 3], x[:, 3])
+    assert torch.equal(out[:, 0, :1], state)
+
+
+def test_guidance_pushes_towards_higher_value():
+    sched = DiffusionSchedule(10)
+    value_fn = lambda x, levels: x.sum(dim=(1, 2)).unsqueeze(-1)  # noqa: E731
+    x = torch.zeros(16, 3, 2)
+    lv, nxt = torch.full((3,), 8), torch.full((3,), 7)
+    denoiser = _Oracle(sched, torch.zeros(2))
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    plain = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
+    guided = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0), generator=g2)
+    assert float(guided.sum()) > float(plain.sum())
+    # below t_stopgrad no guidance is applied
+    lv, nxt = torch.full((3,), 2), torch.full((3,), 1)
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    a = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
+    b = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0, t_stopgrad=2), generator=g2)
+    assert torch.equal(a, b)

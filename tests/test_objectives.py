@@ -1,0 +1,126 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
+from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
+
+OBS, ACT, H, K = 2, 1, 8, 10
+
+
+def toy_segments(n: int, generator: torch.Generator) -> TensorDict:
+    """Point mass ``s' = s + 0.2 a`` with a constant action per segment.
+
+    The value target is a function of the first state, which stays clean under every noise
+    layout, so a value guide can reach it exactly.
+    """
+    start = torch.randn(n, 1, OBS, generator=generator) * 0.5
+    action = torch.rand(n, 1, 1, generator=generator) * 2 - 1
+    steps = torch.arange(H).view(1, H, 1).float()
+    obs = start + 0.2 * action * steps
+    mask = torch.ones(n, H, dtype=torch.bool)
+    mask[: n // 4, -2:] = False
+    return TensorDict(
+        {"observation": obs, "action": action.expand(n, H, 1), "mask": mask, "value_target": (start[..., :1] - 0.5 * start[..., 1:]).expand(n, H, 1)},
+        batch_size=[n, H],
+    )
+
+
+def _train(loss, data_fn, steps, lr):
+    opt = torch.optim.Adam(loss.parameters(), lr=lr)
+    g = torch.Generator().manual_seed(0)
+    history = []
+    for _ in range(steps):
+        out = loss(data_fn(g))
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+        history.append(float(total.detach()))
+    return history
+
+
+@pytest.mark.parametrize("layout", ["temporal", "mixed"])
+def test_diffusion_loss_halves(layout):
+    net = TemporalUnet(OBS + ACT, K, dim=16, dim_mults=(1, 2))
+    loss = TemporalDiffusionLoss(net, K, OBS, ACT, kappa=1, layout=layout)
+    hist = _train(loss, lambda g: toy_segments(64, g), 300, 2e-3)
+    first, last = sum(hist[:20]) / 20, sum(hist[-20:]) / 20
+    assert last < 0.5 * first, (first, last)
+
+
+def test_diffusion_loss_x0_prediction_states_only():
+    net = TemporalUnet(OBS, K, dim=16, dim_mults=(1, 2))
+    loss = TemporalDiffusionLoss(net, K, OBS, ACT, kappa=2, prediction="x0", states_only=True)
+    assert loss.positions_per_level == 2
+    hist = _train(loss, lambda g: toy_segments(64, g), 300, 2e-3)
+    assert sum(hist[-20:]) < 0.5 * sum(hist[:20])
+
+
+def test_value_loss_reaches_known_targets():
+    value = ValueNetwork(OBS + ACT, K, dim=16, dim_mults=(1, 2), hidden_dim=32)
+    loss = ValueGuideLoss(value, K, OBS, ACT, layout="temporal")
+    hist = _train(loss, lambda g: toy_segments(64, g), 300, 2e-3)
+    # targets have variance 0.25 * 1.25 ~ 0.31
+    assert sum(hist[:5]) / 5 > 0.2
+    assert sum(hist[-20:]) / 20 < 0.03
+
+
+def test_inverse_dynamics_loss_learns_the_toy():
+    inv = InverseDynamics(OBS, ACT, hidden_dim=32)
+    loss = InverseDynamicsLoss(inv, OBS, ACT)
+    hist = _train(loss, lambda g: toy_segments(64, g), 300, 3e-3)
+    assert sum(hist[-20:]) / 20 < 0.5 * sum(hist[:20]) / 20
+    assert sum(hist[-20:]) / 20 < 0.02
+
+
+def test_mask_excludes_padded_steps():
+    net = TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2))
+    loss = TemporalDiffusionLoss(net, K, OBS, ACT, crop_prob=0.0)
+    mask = torch.ones(2, H, dtype=torch.bool)
+    mask[:, 3:] = False
+    w = loss._weights(mask)
+    assert bool((w[:, 3:] == 0).all())
+    assert bool((w[:, 0, :OBS] == 0).all()) and bool((w[:, 0, OBS:] == 10).all())
+    assert bool((w[:, 1:3] == 1).all())
+
+
+def test_set_keys_renames():
+    g = torch.Generator().manual_seed(0)
+    td = toy_segments(8, g)
+    renamed = TensorDict(
+        {"obs": td["observation"], "act": td["action"], "valid": td["mask"], "ret": td["value_target"]},
+        batch_size=td.batch_size,
+    )
+    diff = TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT)
+    diff.set_keys(observation="obs", action="act", mask="valid")
+    assert "loss_diffusion" in diff(renamed).keys()
+    value = ValueGuideLoss(ValueNetwork(OBS + ACT, K, dim=8, dim_mults=(1, 2), hidden_dim=8), K, OBS, ACT)
+    value.set_keys(observation="obs", action="act", value_target="ret")
+    assert "loss_value" in value(renamed).keys()
+    inv = InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=8), OBS, ACT)
+    inv.set_keys(observation="obs", action="act", mask="valid")
+    assert "loss_inverse_dynamics" in inv(renamed).keys()
+    with pytest.raises(ValueError, match="not an accepted"):
+        diff.set_keys(reward="r")
+
+
+def test_bad_batches_are_named():
+    g = torch.Generator().manual_seed(0)
+    loss = TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT)
+    td = toy_segments(8, g)
+    wrong = td.clone()
+    wrong["observation"] = torch.randn(8, H, OBS + 1)
+    with pytest.raises(ValueError, match="observation.*last dimension 3, expected 2"):
+        loss(wrong)
+    nan = td.clone()
+    nan["action"][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="action.*NaN"):
+        loss(nan)
+    with pytest.raises(KeyError, match="action key 'action' is missing"):
+        loss(td.exclude("action"))
+    value = ValueGuideLoss(ValueNetwork(OBS + ACT, K, dim=8, dim_mults=(1, 2), hidden_dim=8), K, OBS, ACT)
+    with pytest.raises(KeyError, match="value_target"):
+        value(td.exclude("value_target"))
+    with pytest.raises(ValueError, match="unknown layout"):
+        TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT, layout="bad")

@@ -1,0 +1,182 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded
+from torchrl.envs import Compose, DoubleToFloat, GymEnv, InitTracker, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_tdp.data import Normalizer
+from torchrl_tdp.diffusion import DiffusionSchedule
+from torchrl_tdp.envs import PreviousReward
+from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
+from torchrl_tdp.planners import DiffuserPlanner, TemporalDiffusionPlanner
+
+OBS, ACT, H, K, M = 11, 3, 8, 8, 4
+HOPPER_ACTIONS = Bounded(low=-1.0, high=1.0, shape=(ACT,))
+
+
+class Recording(nn.Module):
+    """Wraps a network and records the shape of every call."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net, self.calls = net, []
+
+    def forward(self, x, levels):
+        self.calls.append(tuple(x.shape))
+        return self.net(x, levels)
+
+
+def _models(states_only=False, num_steps=K):
+    d = OBS if states_only else OBS + ACT
+    denoiser = Recording(TemporalUnet(d, num_steps, dim=8, dim_mults=(1, 2)))
+    value = ValueNetwork(d, num_steps, dim=8, dim_mults=(1, 2), hidden_dim=16)
+    norms = (Normalizer(torch.zeros(OBS), torch.ones(OBS)), Normalizer(torch.zeros(ACT), torch.ones(ACT)))
+    return denoiser, value, DiffusionSchedule(num_steps), *norms
+
+
+def make_tdp(num_steps=K, **kw):
+    denoiser, value, sched, on, an = _models(kw.get("inverse_dynamics") is not None, num_steps)
+    kw.setdefault("kappa", 1)
+    kw.setdefault("action_spec", HOPPER_ACTIONS)
+    kw.setdefault("top_m", 2)
+    return TemporalDiffusionPlanner(denoiser, value, sched, on, an, horizon=H, num_candidates=M, **kw)
+
+
+def make_diffuser(**kw):
+    denoiser, value, sched, on, an = _models()
+    kw.setdefault("action_spec", HOPPER_ACTIONS)
+    return DiffuserPlanner(denoiser, value, sched, on, an, horizon=H, num_candidates=M, **kw)
+
+
+def hopper(planner, n_envs=None):
+    def single():
+        return TransformedEnv(
+            GymEnv("Hopper-v5"), Compose(DoubleToFloat(), InitTracker(), PreviousReward(), StepCounter())
+        )
+
+    env = SerialEnv(n_envs, single) if n_envs else single()
+    env = TransformedEnv(env, planner.make_tensordict_primer()) if n_envs else env.append_transform(planner.make_tensordict_primer())
+    return env
+
+
+def _decide(planner, steps, reward=0.0, n=1):
+    """Call the planner ``steps`` times on random observations; returns per-step diagnostics."""
+    td = None
+    out = []
+    for t in range(steps):
+        nxt = TensorDict(
+            {"observation": torch.randn(n, OBS), "is_init": torch.full((n, 1), t == 0), "previous_reward": torch.full((n, 1), reward)},
+            batch_size=[n],
+        )
+        if td is not None:
+            nxt.update(td["next"].select("planner"))
+        planner.denoiser.calls.clear()
+        td = planner(nxt)
+        out.append(
+            (bool(td["planner", "replanned"][0]), int(td["planner", "denoise_steps"][0]), list(planner.denoiser.calls))
+        )
+    return out
+
+
+def test_call_counts_diffuser_triangular_refinement():
+    planner = make_tdp(replan="never")
+    steps = _decide(planner, 3)
+    replanned, calls, shapes = steps[0]
+    assert replanned and calls == K == len(shapes)
+    # triangular planning grows the plan one position per kappa calls, 1..H
+    assert [s[1] for s in shapes] == list(range(1, H + 1))
+    for replanned, calls, shapes in steps[1:]:
+        assert not replanned and calls == 1 and [s[1] for s in shapes] == [H]
+    kappa2 = make_tdp(num_steps=2 * H, replan="never", kappa=2)
+    assert [c for _, c, _ in _decide(kappa2, 3)] == [2 * H, 2, 2]
+    diffuser = make_diffuser()
+    assert [c for _, c, _ in _decide(diffuser, 3)] == [K, K, K]
+    ddim = make_diffuser(stride=3, sampler="ddim")
+    assert [c for _, c, _ in _decide(ddim, 2)] == [3, 3]
+    warm = make_diffuser(warm_start_level=3)
+    assert [c for _, c, _ in _decide(warm, 3)] == [K, 3, 3]
+
+
+def test_replanning_thresholds_and_interval():
+    always = _decide(make_tdp(threshold=float("-inf")), 5)
+    assert all(r for r, _, _ in always)
+    assert [c for _, c, _ in always] == [K] + [K + 1] * 4  # refinement, then the replan
+    never = _decide(make_tdp(threshold=float("inf")), 5)
+    assert [r for r, _, _ in never] == [True, False, False, False, False]
+    every3 = _decide(make_tdp(replan="interval", interval=3), 10)
+    assert [r for r, _, _ in every3] == [t % 3 == 0 for t in range(10)]
+    fixed = _decide(make_diffuser(replan_interval=4), 9)
+    assert [c for _, c, _ in fixed] == [K if t % 4 == 0 else 0 for t in range(9)]
+    state = _decide(make_tdp(replan="state", threshold=float("-inf")), 3)
+    assert all(r for r, _, _ in state)
+
+
+def test_value_criterion_needs_the_reward():
+    planner = make_tdp()
+    td = planner(TensorDict({"observation": torch.randn(1, OBS), "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1]))
+    nxt = TensorDict({"observation": torch.randn(1, OBS), "is_init": torch.zeros(1, 1, dtype=torch.bool)}, [1])
+    nxt.update(td["next"])
+    with pytest.raises(KeyError, match="PreviousReward"):
+        planner(nxt)
+
+
+def test_tdp_inverse_dynamics_layout_and_actions():
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8)
+    planner = make_tdp(inverse_dynamics=inv, kappa=2, replan="never")
+    assert planner.transition_dim == OBS
+    assert planner.final_levels.tolist() == [0, 0, 2, 2, 4, 4, 6, 6]
+    steps = _decide(planner, 3)
+    assert [c for _, c, _ in steps] == [K, 2, 2]
+    assert [s[1] for s in steps[0][2]] == [2, 2, 4, 4, 6, 6, 8, 8]
+
+
+def test_bad_observations_are_refused():
+    planner = make_tdp()
+    with pytest.raises(ValueError, match="size 5.*size 11"):
+        planner(TensorDict({"observation": torch.randn(1, 5)}, [1]))
+    bad = torch.randn(1, OBS)
+    bad[0, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        planner(TensorDict({"observation": bad}, [1]))
+    with pytest.raises(KeyError, match="observation"):
+        planner(TensorDict({"obs": bad}, [1]))
+
+
+def test_rollout_on_hopper_resets_state_at_episode_start():
+    planner = make_tdp(threshold=float("inf"))
+    env = hopper(planner)
+    check_env_specs(env)
+    env.set_seed(0)
+    td = env.rollout(200, planner, break_when_any_done=False)
+    assert td.shape == (200,)
+    is_init = td["is_init"].squeeze(-1)
+    assert int(is_init.sum()) >= 2  # random tiny models fall: several episodes
+    assert torch.equal(td["planner", "replanned"].squeeze(-1), is_init)
+    assert bool((td["planner", "steps_since_replan"].squeeze(-1)[is_init] == 0).all())
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    assert bool(((td["action"] >= low) & (td["action"] <= high)).all())
+
+
+def test_serial_env_batches_one_call_per_denoising_step():
+    planner = make_tdp(threshold=float("inf"))
+    env = hopper(planner, n_envs=4)
+    check_env_specs(env)
+    env.set_seed(0)
+    planner.denoiser.calls.clear()
+    td = env.rollout(3, planner, break_when_any_done=False)
+    assert td.shape == (4, 3)
+    # first step: K triangular calls on 4 * M plans; then one refinement call per step
+    assert [c[0] for c in planner.denoiser.calls] == [4 * M] * (K + 2)
+
+
+def test_collector_runs_the_planner():
+    planner = make_diffuser(replan_interval=2)
+    env = hopper(planner)
+    collector = Collector(env, planner, frames_per_batch=20, total_frames=40)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0].numel() == 20
+    assert "denoise_steps" in batches[0]["planner"].keys()

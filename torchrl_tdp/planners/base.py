@@ -1,0 +1,253 @@
+"""Shared machinery of the diffusion planners: keys, carried state, candidate denoising, acting.
+
+Every planner is a TensorDict actor. Its state travels in the tensordict under ``"planner"``
+(written to ``("next", "planner", ...)`` like torchrl's LSTMModule) and is reset where
+``is_init`` is set (add :class:`~torchrl.envs.InitTracker` and the planner's
+:meth:`make_tensordict_primer` to the env). A batch of ``N`` envs is planned together: each
+denoising step is one network call on ``N * num_candidates`` plans.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import Bounded, TensorSpec, Unbounded
+
+from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, Stage, condition_first_state, reverse_step
+
+STATE_KEYS = ("plans", "plan_values", "last_value", "steps_since_replan")
+DIAGNOSTIC_KEYS = ("replanned", "denoise_steps", "value")
+
+
+class DiffusionPlannerBase(TensorDictModuleBase):
+    """Base class: subclasses implement :meth:`_plan` on normalized, flattened inputs.
+
+    Args:
+        denoiser: ``(x [B, T, D], levels [B, T]) -> [B, T, D]``, trained with
+            :class:`~torchrl_tdp.objectives.TemporalDiffusionLoss`.
+        value_network: ``J(x, levels) -> [B, 1]`` used for guidance and candidate selection.
+        schedule: the diffusion schedule the denoiser was trained with.
+        obs_normalizer, action_normalizer: the dataset's normalizers.
+        horizon: plan length ``H``.
+        num_candidates: ``M`` plans sampled in parallel per env.
+        top_m: plans carried to the next step (state size ``[top_m, H, D]``).
+        guide: value-gradient guidance (``None`` for unguided sampling).
+        inverse_dynamics: when given, plans hold states only and actions are
+            ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser).
+        action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
+    """
+
+    def __init__(
+        self,
+        denoiser: nn.Module,
+        value_network: nn.Module | None,
+        schedule: DiffusionSchedule,
+        obs_normalizer: Normalizer,
+        action_normalizer: Normalizer,
+        *,
+        horizon: int,
+        num_candidates: int = 64,
+        top_m: int = 1,
+        guide: GuideConfig | None = GuideConfig(),
+        sampler: str = "ddpm",
+        eta: float = 0.0,
+        prediction: str = "epsilon",
+        clip_denoised: float | None = None,
+        inverse_dynamics: nn.Module | None = None,
+        action_spec: TensorSpec | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        is_init_key: NestedKey = "is_init",
+        state_key: str = "planner",
+    ):
+        super().__init__()
+        if not 1 <= top_m <= num_candidates:
+            raise ValueError(f"top_m must be in [1, num_candidates={num_candidates}], got {top_m}")
+        self.denoiser = denoiser
+        self.value_network = value_network
+        self.schedule = schedule
+        self.obs_normalizer = obs_normalizer
+        self.action_normalizer = action_normalizer
+        self.inverse_dynamics = inverse_dynamics
+        self.horizon = horizon
+        self.num_candidates = num_candidates
+        self.top_m = top_m
+        self.guide = guide if value_network is not None else None
+        self.sampler = sampler
+        self.eta = eta
+        self.prediction = prediction
+        self.clip_denoised = clip_denoised
+        self.observation_key = observation_key
+        self.action_key = action_key
+        self.is_init_key = is_init_key
+        self.state_key = state_key
+        low = high = None
+        if isinstance(action_spec, Bounded):
+            low, high = action_spec.space.low.float(), action_spec.space.high.float()
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+        self.in_keys = [observation_key, is_init_key] + [(state_key, k) for k in STATE_KEYS] + self._extra_in_keys()
+        self.out_keys = (
+            [action_key]
+            + [("next", state_key, k) for k in STATE_KEYS]
+            + [(state_key, k) for k in DIAGNOSTIC_KEYS]
+        )
+
+    # -- sizes ----------------------------------------------------------------------------
+    @property
+    def states_only(self) -> bool:
+        return self.inverse_dynamics is not None
+
+    @property
+    def obs_dim(self) -> int:
+        return self.obs_normalizer.dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.action_normalizer.dim
+
+    @property
+    def transition_dim(self) -> int:
+        return self.obs_dim + (0 if self.states_only else self.action_dim)
+
+    @property
+    def num_steps(self) -> int:
+        return self.schedule.num_steps
+
+    def _extra_in_keys(self) -> list[NestedKey]:
+        return []
+
+    # -- state ----------------------------------------------------------------------------
+    def state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """Specs of the carried state, per env."""
+        m, h, d = self.top_m, self.horizon, self.transition_dim
+        return {
+            (self.state_key, "plans"): Unbounded(shape=(m, h, d)),
+            (self.state_key, "plan_values"): Unbounded(shape=(m,)),
+            (self.state_key, "last_value"): Unbounded(shape=(1,)),
+            (self.state_key, "steps_since_replan"): Unbounded(shape=(1,), dtype=torch.int64),
+        }
+
+    def make_tensordict_primer(self):
+        """A :class:`~torchrl.envs.TensorDictPrimer` that adds the planner state to the env."""
+        from torchrl.envs import TensorDictPrimer
+
+        return TensorDictPrimer(self.state_specs(), expand_specs=True)
+
+    def _read_state(self, tensordict: TensorDictBase, n: int) -> dict[str, torch.Tensor] | None:
+        keys = [(self.state_key, k) for k in STATE_KEYS]
+        present = [k in tensordict.keys(include_nested=True) for k in keys]
+        if not any(present):
+            return None
+        if not all(present):
+            missing = [k for k, p in zip(keys, present) if not p]
+            raise KeyError(f"planner state is incomplete, missing {missing}; use planner.make_tensordict_primer()")
+        state = {}
+        for name, key in zip(STATE_KEYS, keys):
+            value = tensordict.get(key)
+            spec_shape = self.state_specs()[key].shape
+            if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape):
+                raise ValueError(f"planner state {key} has shape {tuple(value.shape)}, expected [..., {tuple(spec_shape)}]")
+            state[name] = value.reshape(n, *spec_shape)
+        return state
+
+    # -- forward --------------------------------------------------------------------------
+    def _read_observation(self, tensordict: TensorDictBase) -> torch.Tensor:
+        if self.observation_key not in tensordict.keys(include_nested=True):
+            raise KeyError(f"observation key {self.observation_key!r} is missing from the tensordict")
+        obs = tensordict.get(self.observation_key)
+        if obs.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"observation {self.observation_key!r} has size {obs.shape[-1]}, but the planner's model "
+                f"was trained on observations of size {self.obs_dim}"
+            )
+        if not bool(torch.isfinite(obs).all()):
+            raise ValueError(f"observation {self.observation_key!r} contains NaN or infinite values")
+        return obs
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = self._read_observation(tensordict)
+        batch_shape = obs.shape[:-1]
+        n = math.prod(batch_shape)
+        state = self._read_state(tensordict, n)
+        if self.is_init_key in tensordict.keys(include_nested=True):
+            is_init = tensordict.get(self.is_init_key).reshape(n).bool()
+        elif state is None:
+            is_init = torch.ones(n, dtype=torch.bool, device=obs.device)
+        else:
+            raise KeyError(
+                f"planner state is present but {self.is_init_key!r} is not: add torchrl.envs.InitTracker() to the env"
+            )
+        if state is None:
+            state = {
+                name: spec.zero().expand(n, *spec.shape).clone().to(obs.device)
+                for name, (_, spec) in zip(STATE_KEYS, self.state_specs().items())
+            }
+        obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).float())
+        action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict.reshape(n))
+        action = self.action_normalizer.unnormalize(action_n)
+        if self.action_low is not None:
+            action = torch.maximum(torch.minimum(action, self.action_high), self.action_low)
+        tensordict.set(self.action_key, action.reshape(*batch_shape, self.action_dim))
+        for name, value in new_state.items():
+            tensordict.set(("next", self.state_key, name), value.reshape(*batch_shape, *value.shape[1:]))
+        for name, value in diagnostics.items():
+            tensordict.set((self.state_key, name), value.reshape(*batch_shape, 1))
+        return tensordict
+
+    def _plan(
+        self, obs: torch.Tensor, is_init: torch.Tensor, state: dict[str, torch.Tensor], tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """``obs [N, obs]`` normalized -> normalized action ``[N, act]``, new state, diagnostics."""
+        raise NotImplementedError
+
+    # -- candidate denoising --------------------------------------------------------------
+    def _noise(self, *shape: int, like: torch.Tensor) -> torch.Tensor:
+        return torch.randn(*shape, dtype=like.dtype, device=like.device)
+
+    def _run_stages(self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor) -> torch.Tensor:
+        """Walk ``stages`` on candidate plans ``x [N * M, T, D]`` conditioned on ``obs [N, obs]``."""
+        state = obs.repeat_interleave(x.shape[0] // obs.shape[0], dim=0)
+
+        def condition(z: torch.Tensor) -> torch.Tensor:
+            return condition_first_state(z, state)
+
+        for stage in stages:
+            if stage.append:
+                x = torch.cat([x, self._noise(x.shape[0], stage.append, self.transition_dim, like=state)], dim=1)
+            x = condition(x)
+            for levels, next_levels in stage.steps:
+                x = reverse_step(
+                    self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
+                    condition=condition, value_fn=self.value_network, guide=self.guide,
+                    sampler=self.sampler, eta=self.eta, prediction=self.prediction,
+                    clip_denoised=self.clip_denoised,
+                )
+        return x
+
+    def _values(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
+        """``J`` of plans ``x [B, T, D]`` at ``levels [T]`` -> ``[B]`` (zeros without a value net)."""
+        if self.value_network is None:
+            return x.new_zeros(x.shape[0])
+        with torch.no_grad():
+            return self.value_network(x, levels.to(x.device).expand(x.shape[:-1])).reshape(-1)
+
+    def _select(self, plans: torch.Tensor, values: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Top-``m`` of ``plans [N * M, T, D]`` by ``values [N * M]``, best first: ``[N, m, T, D]``, ``[N, m]``."""
+        plans = plans.reshape(n, -1, *plans.shape[1:])
+        values = values.reshape(n, -1)
+        top_values, idx = values.topk(self.top_m, dim=1)
+        top_plans = plans.gather(1, idx.view(n, self.top_m, 1, 1).expand(-1, -1, *plans.shape[2:]))
+        return top_plans, top_values
+
+    def _act(self, plan: torch.Tensor) -> torch.Tensor:
+        """Normalized action of plans ``[N, T, D]``: the first action, or ``I(s_0, s_1)``."""
+        if self.states_only:
+            with torch.no_grad():
+                return self.inverse_dynamics(plan[:, 0], plan[:, 1])
+        return plan[:, 0, self.obs_dim :]

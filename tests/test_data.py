@@ -1,0 +1,145 @@
+import urllib.error
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_tdp.data import Normalizer, SegmentDataset, discounted_returns, load_offline_data, make_segment_buffer
+from torchrl_tdp.data.generate import generate_pointmaze
+from torchrl_tdp.data.offline import OfflineData
+from torchrl_tdp.data.pointmaze import WaypointController, make_pointmaze
+
+
+@pytest.fixture()
+def minari_root(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    return tmp_path
+
+
+@pytest.fixture()
+def small_umaze(minari_root):
+    card = generate_pointmaze("umaze", total_steps=1200, episode_steps=500, ref_episodes=2, progress=False)
+    return card
+
+
+def test_generated_dataset_round_trip(small_umaze):
+    assert small_umaze["episodes"] == 3 and small_umaze["steps"] == 1200
+    data = load_offline_data("minari:tdp/pointmaze/umaze-dense-v0")
+    t = data.transitions
+    assert t.numel() == 1200 and data.num_episodes == 3
+    assert data.obs_dim == 6 and data.action_dim == 2  # xy, velocity and the goal
+    assert float(t["observation"].abs().sum()) > 0 and float(t["action"].abs().sum()) > 0
+    assert float(t["next", "reward"].abs().sum()) > 0
+    same = t["episode"][1:] == t["episode"][:-1]
+    assert torch.equal(t["next", "observation"][:-1][same], t["observation"][1:][same])
+    ends = ~same
+    # every episode ends truncated (fixed-length data episodes), and only there
+    last = torch.cat([ends, torch.ones(1, dtype=torch.bool)])
+    assert torch.equal(t["next", "truncated"].squeeze(-1), last)
+    assert not bool(t["next", "terminated"].any())
+    assert t["step"].tolist()[:3] == [0, 1, 2] and int(t["step"][500]) == 0
+    assert data.ref_min_score < data.ref_max_score
+    assert data.eval_env_spec["id"] == "PointMaze_UMaze-v3"
+
+
+def test_one_episode_dataset(minari_root):
+    generate_pointmaze("umaze", total_steps=300, episode_steps=1000, ref_episodes=1, progress=False, dataset_id="tdp/pointmaze/one-v0")
+    data = load_offline_data("minari:tdp/pointmaze/one-v0")
+    assert data.num_episodes == 1 and data.transitions.numel() == 300
+    seg = SegmentDataset(data, horizon=8, batch_size=4)
+    assert seg.sample().batch_size == torch.Size([4, 8])
+
+
+def test_regeneration_is_reproducible(minari_root):
+    a = generate_pointmaze("umaze", total_steps=400, episode_steps=200, ref_episodes=1, progress=False, dataset_id="tdp/pointmaze/a-v0")
+    b = generate_pointmaze("umaze", total_steps=400, episode_steps=200, ref_episodes=1, progress=False, dataset_id="tdp/pointmaze/b-v0")
+    da, db = load_offline_data("minari:tdp/pointmaze/a-v0"), load_offline_data("minari:tdp/pointmaze/b-v0")
+    assert torch.equal(da.transitions["observation"], db.transitions["observation"])
+    assert torch.equal(da.transitions["action"], db.transitions["action"])
+    assert a["return_mean"] == b["return_mean"]
+    with pytest.raises(FileExistsError, match="overwrite"):
+        generate_pointmaze("umaze", total_steps=10, ref_episodes=1, progress=False, dataset_id="tdp/pointmaze/a-v0")
+
+
+def _toy_steps(lengths):
+    ep = torch.cat([torch.full((n,), i) for i, n in enumerate(lengths)])
+    step = torch.cat([torch.arange(n) for n in lengths])
+    return TensorDict({"episode": ep, "step": step, "x": (100 * ep + step).float()}, [len(ep)])
+
+
+def test_segments_shape_and_mask_at_episode_ends():
+    buffer = make_segment_buffer(_toy_steps([3, 10, 6]), horizon=4, batch_size=64, generator=torch.Generator().manual_seed(0))
+    batch = buffer.sample()
+    assert batch.batch_size == torch.Size([64, 4])
+    x, mask, step = batch["x"], batch["mask"], batch["step"]
+    # valid steps are consecutive steps of one episode; padding repeats the last real step
+    expected_valid = step == step[:, :1] + torch.arange(4)
+    assert torch.equal(mask, expected_valid)
+    assert bool((x[~mask] == x[:, -1:].expand_as(x)[~mask]).all())
+    assert bool((~mask[:, 0]).sum() == 0)
+    # short episodes (length 3 < H) are included
+    assert bool(((x[:, 0] < 100)).any())
+
+
+def test_normalizers_invert_exactly():
+    data = torch.randn(500, 4, dtype=torch.float64).float() * torch.tensor([1.0, 10.0, 0.1, 0.0]) + 3
+    for kind in ("gaussian", "limits"):
+        norm = Normalizer.fit(data, kind)
+        torch.testing.assert_close(norm.unnormalize(norm.normalize(data)), data, rtol=1e-5, atol=1e-5)
+    lim = Normalizer.fit(data, "limits").normalize(data)
+    assert float(lim[:, :3].min()) == pytest.approx(-1, abs=1e-5) and float(lim[:, :3].max()) == pytest.approx(1, abs=1e-5)
+    with pytest.raises(ValueError, match="NaN"):
+        Normalizer.fit(torch.tensor([[float("nan")]]))
+    with pytest.raises(ValueError, match="unknown normalizer"):
+        Normalizer.fit(data, "minmax")
+
+
+def test_value_targets_on_three_step_toy():
+    reward = torch.tensor([1.0, 2.0, 3.0, 5.0, 7.0])
+    episode = torch.tensor([0, 0, 0, 1, 1])
+    terminated = torch.tensor([False, False, True, False, False])
+    g = discounted_returns(reward, episode, terminated, 0.5)
+    assert g.tolist() == pytest.approx([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3, 5 + 0.5 * 7, 7])
+    g = discounted_returns(reward, episode, terminated, 0.5, termination_penalty=-100)
+    assert g.tolist() == pytest.approx([1 + 1 + 0.25 * -97, 2 + 0.5 * -97, -97, 8.5, 7])
+
+
+@pytest.mark.parametrize("maze", ["umaze", "medium"])
+def test_waypoint_controller_reaches_goals(maze):
+    env = make_pointmaze(maze, continuing=False, reset_target=False)
+    controller = WaypointController.for_env(env)
+    reached = 0
+    for seed in range(10):
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, _, terminated, truncated, _ = env.step(controller(obs))
+            if terminated or truncated:
+                break
+        reached += bool(terminated)
+    assert reached >= 9
+
+
+def test_bad_specs_and_missing_data(minari_root, monkeypatch):
+    with pytest.raises(ValueError, match="unknown dataset spec"):
+        load_offline_data("hf:foo")
+    with pytest.raises(FileNotFoundError, match="generate"):
+        load_offline_data("minari:tdp/pointmaze/nothing-v0")
+    import minari
+
+    def offline(*args, **kwargs):
+        raise urllib.error.URLError("Name or service not known")
+
+    monkeypatch.setattr(minari, "download_dataset", offline)
+    with pytest.raises(ConnectionError, match="network"):
+        load_offline_data("minari:D4RL/pointmaze/umaze-v2", download=True)
+    with pytest.raises(ValueError, match="unknown D4RL dataset"):
+        load_offline_data("d4rl:hoppper-medium-v2")
+    monkeypatch.setattr(urllib.request, "urlretrieve", offline)
+    with pytest.raises(ConnectionError, match="could not download D4RL dataset 'hopper-medium-v2'.*network"):
+        load_offline_data("d4rl:hopper-medium-v2")
+
+
+def test_normalized_score():
+    data = OfflineData(TensorDict({}, []), "x", 10.0, 110.0)
+    assert data.normalized_score(60.0) == pytest.approx(50.0)

@@ -1,1 +1,3 @@
-"""torchrl_tdp."""
+"""torchrl_tdp: the Temporal Diffusion Planner as TorchRL components."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,98 @@
+# torchrl_tdp: hydra entry config. Pick a task and a compute profile:
+#   python sota-implementations/tdp/train.py task=pointmaze_umaze profile=cpu
+defaults:
+  - task: pointmaze_umaze
+  - profile: cpu
+  - _self_
+
+seed: 0
+run_dir: runs/${task.name}-${profile.name}
+
+dataset:
+  spec: ${task.dataset}
+  normalizer: gaussian
+  discount: 0.99
+  termination_penalty: ${task.termination_penalty}
+  reward_scale: 1.0
+  download: false
+
+loss:
+  layout: mixed          # temporal | uniform | mixed (one model every planner can run)
+  uniform_prob: 0.5
+  action_weight: 10.0
+  crop_prob: 0.25
+
+train:
+  steps: ${profile.train_steps}
+  batch_size: ${profile.batch_size}
+  lr: 2.0e-4
+  weight_decay: 0.0
+  grad_clip: 1.0
+  ema_decay: 0.995
+  ema_every: 10
+  ema_start: 1000
+  log_every: 100
+  checkpoint_every: 1000
+  eval_every: 0           # >0: quick TDP evaluation every N steps
+  eval_episodes: 2
+  resume: true
+  threads: 2
+
+# every planner runs the same trained model; evaluate.planners picks which to run
+planners:
+  tdp:
+    type: tdp
+    num_candidates: ${profile.num_candidates}
+    top_m: ${profile.top_m}
+    replan: value
+    threshold: ${task.replan_threshold}
+    interval: 10
+    gamma: ${dataset.discount}
+    guide: ${guide}
+  diffuser:
+    type: diffuser
+    num_candidates: ${profile.num_candidates}
+    guide: ${guide}
+  ddim:
+    type: diffuser
+    sampler: ddim
+    stride: 4
+    num_candidates: ${profile.num_candidates}
+    guide: ${guide}
+  warm_start:
+    type: diffuser
+    warm_start_level: 5
+    num_candidates: ${profile.num_candidates}
+    guide: ${guide}
+  diffuser_interval:
+    type: diffuser
+    replan_interval: 8
+    num_candidates: ${profile.num_candidates}
+    guide: ${guide}
+
+guide:
+  scale: 0.1
+  n_guide_steps: 2
+  t_stopgrad: 2
+  scale_grad_by_std: true
+
+evaluate:
+  checkpoint: ${run_dir}/checkpoint.pt
+  planners: [tdp, diffuser]
+  episodes: ${profile.eval_episodes}
+  num_envs: ${profile.eval_envs}
+  max_steps: null        # default: the dataset's evaluation episode length
+  out_dir: ${run_dir}/eval
+  plot_steps: [0, 10, 50]
+
+logger:
+  backend: wandb         # wandb (offline by default) | csv | none
+  project: torchrl_tdp
+  mode: offline
+  dir: ${run_dir}
+
+hydra:
+  run:
+    dir: ${run_dir}/hydra/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,19 @@
+# fits a 2-core CPU: a 0.25M-parameter U-Net, K = H = 20 (kappa 1)
+name: cpu
+horizon: 20
+num_steps: 20
+kappa: 1
+dim: 16
+dim_mults: [1, 2, 4]
+kernel_size: 5
+level_conditioning: position
+prediction: epsilon
+value_hidden: 128
+states_only: false
+inverse_hidden: 256
+train_steps: 4000
+batch_size: 32
+num_candidates: 16
+top_m: 4
+eval_episodes: 5
+eval_envs: 5

@@ -1,0 +1,19 @@
+# Diffuser sizes (jannerm/diffuser locomotion): dim 32, dim_mults (1,2,4,8), H = 32; for a GPU
+name: paper
+horizon: 32
+num_steps: 32
+kappa: 1
+dim: 32
+dim_mults: [1, 2, 4, 8]
+kernel_size: 5
+level_conditioning: position
+prediction: epsilon
+value_hidden: 256
+states_only: false
+inverse_hidden: 256
+train_steps: 1000000
+batch_size: 32
+num_candidates: 64
+top_m: 8
+eval_episodes: 15
+eval_envs: 15

@@ -1,0 +1,109 @@
+"""Evaluate planners on one trained model: score, decision frequency, denoising calls, replanning.
+
+    python sota-implementations/tdp/evaluate.py evaluate.planners=[tdp,diffuser,ddim,warm_start]
+
+Writes ``<evaluate.out_dir>/results.json``, a markdown table, and plots (returns with
+replanning events; for mazes the carried plans over the maze at ``evaluate.plot_steps``).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from utils import load_trained, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
+
+from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
+
+COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("return_mean", "return", ".1f"),
+           ("decisions_per_s", "decisions/s", ".2f"), ("decision_latency_s", "latency (s)", ".4f"),
+           ("denoise_steps_per_decision", "calls/decision", ".2f"), ("replan_interval", "replan interval", ".1f")]
+
+
+def format_table(results: dict[str, dict]) -> str:
+    """Markdown table of the paper's columns, with speed-ups against ``diffuser`` when present."""
+    header = "| planner | " + " | ".join(c[1] for c in COLUMNS) + " | speed-up vs diffuser |"
+    lines = [header, "|" + "---|" * (len(COLUMNS) + 2)]
+    base = results.get("diffuser", {}).get("decisions_per_s")
+    for name, r in results.items():
+        cells = [format(r[k], f) if k in r else "-" for k, _, f in COLUMNS]
+        speedup = f"{r['decisions_per_s'] / base:.1f}x" if base else "-"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {speedup} |")
+    return "\n".join(lines)
+
+
+def _maze_snapshots(td, steps, obs_norm) -> list:
+    """(step, carried plans x-y [m, H, 2], executed states [t, obs]) of env 0 at ``steps``."""
+    env0 = td[0]
+    obs = env0["observation"]
+    shots = []
+    for step in steps:
+        if step >= env0.shape[0]:
+            continue
+        plans = obs_norm.unnormalize(env0["next", "planner", "plans"][step][..., : obs_norm.dim])
+        shots.append((step, plans[..., :2].numpy(), obs[: step + 1].numpy()))
+    return shots
+
+
+def evaluate(cfg: DictConfig) -> dict[str, dict]:
+    torch.set_num_threads(cfg.train.threads)
+    seed_everything(cfg.seed)
+    out_dir = Path(cfg.evaluate.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
+    probe = make_eval_env(bundle, num_envs=1)
+    action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
+    probe.close()
+    planners = make_planners(cfg, list(cfg.evaluate.planners), models, bundle, obs_norm, act_norm, action_spec)
+    max_steps = cfg.evaluate.max_steps or spec.get("max_episode_steps") or 1000
+    ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
+    is_maze = spec["id"].startswith("PointMaze")
+    results, curves, snapshots = {}, {}, {}
+    for name, planner in planners.items():
+        start = time.perf_counter()
+        env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
+        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=True)
+        env.close()
+        td = result.pop("rollouts")[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
+        curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
+                        "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
+        if is_maze:
+            snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
+        result["seconds"] = time.perf_counter() - start
+        results[name] = result
+        print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
+              f"({result['seconds']:.0f}s)")
+    table = format_table(results)
+    (out_dir / "results.json").write_text(json.dumps(
+        {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"], "step": bundle["step"],
+         "max_steps": max_steps, "results": results}, indent=2))
+    (out_dir / "table.md").write_text(table + "\n")
+    plots = [plot_returns(out_dir / "returns.png", curves)]
+    if is_maze:
+        plots.append(plot_maze_plans(out_dir / "plans.png", spec["kwargs"]["maze_map"], snapshots))
+    logger = make_logger(cfg, f"eval-{cfg.task.name}-{cfg.profile.name}")
+    if logger is not None:
+        for name, r in results.items():
+            for key in ("score_mean", "return_mean", "decisions_per_s", "denoise_steps_per_decision", "replan_interval"):
+                if key in r:
+                    logger.log_scalar(f"eval/{name}/{key}", r[key], step=bundle["step"])
+    print(table)
+    print("[evaluate] plots: " + ", ".join(str(p) for p in plots))
+    return results
+
+
+@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,172 @@
+"""Train the temporal diffusion model, the value guide and (states-only) the inverse dynamics.
+
+    python sota-implementations/tdp/train.py task=pointmaze_umaze profile=cpu train.steps=4000
+
+Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
+``train.checkpoint_every`` steps; a run started again with the same ``run_dir`` resumes from
+the last one (``train.resume=false`` starts afresh).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from utils import (  # noqa: E402
+    load_trained,
+    make_dataset,
+    make_ema,
+    make_eval_env,
+    make_logger,
+    make_losses,
+    make_offline_data,
+    make_optimizer,
+    make_planners,
+    model_config,
+    seed_everything,
+)
+
+from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.factory import make_models  # noqa: E402
+
+
+def _normalizer_state(norm) -> dict:
+    return {"loc": norm.loc, "scale": norm.scale, "kind": norm.kind}
+
+
+def train(cfg: DictConfig) -> Path:
+    """Run (or resume) training; returns the checkpoint path."""
+    torch.set_num_threads(cfg.train.threads)
+    seed_everything(cfg.seed)
+    run_dir = Path(cfg.run_dir)
+    ckpt_path = run_dir / "checkpoint.pt"
+    stage = time.perf_counter()
+    data = make_offline_data(cfg, generate_missing=cfg.task.get("generate") is not None)
+    dataset = make_dataset(cfg, data)
+    print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
+          f"({time.perf_counter() - stage:.1f}s)")
+    obs_dim, action_dim = dataset.obs_dim, dataset.action_dim
+    models = make_models(model_config(cfg), obs_dim, action_dim)
+    losses = make_losses(cfg, models, obs_dim, action_dim)
+    optimizer = make_optimizer(cfg, models)
+    ema = make_ema(cfg, models)
+    step, logger_state = 0, None
+    if cfg.train.resume and ckpt_path.exists():
+        bundle = load_checkpoint(ckpt_path)
+        check_dimensions(bundle, obs_dim, action_dim, f"dataset {data.dataset_id}")
+        if bundle["model_config"] != model_config(cfg):
+            raise ValueError(
+                f"checkpoint {ckpt_path} was trained with model config {bundle['model_config']}, "
+                f"not {model_config(cfg)}: use another run_dir or train.resume=false"
+            )
+        models.load_state_dict(bundle["models"])
+        ema.load_state_dict(bundle["ema_state"])
+        optimizer.load_state_dict(bundle["optimizer"])
+        torch.set_rng_state(bundle["rng_state"])
+        step, logger_state = bundle["step"], bundle.get("logger")
+        print(f"[train] resumed from {ckpt_path} at step {step}")
+    logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state)
+    if logger is not None and step == 0:
+        logger.log_hparams(cfg)
+
+    def checkpoint(at_step: int) -> None:
+        save_checkpoint(ckpt_path, {
+            "step": at_step,
+            "config": OmegaConf.to_container(cfg, resolve=True),
+            "model_config": model_config(cfg),
+            "obs_dim": obs_dim,
+            "action_dim": action_dim,
+            "models": models.state_dict(),
+            "ema": ema.module.state_dict(),
+            "ema_state": ema.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng_state": torch.get_rng_state(),
+            "normalizers": {"observation": _normalizer_state(dataset.obs_normalizer),
+                            "action": _normalizer_state(dataset.action_normalizer)},
+            "dataset_id": data.dataset_id,
+            "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
+            "eval_env_spec": data.eval_env_spec,
+            "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+        })
+
+    models.train()
+    bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step")
+    window_start, window_steps = time.perf_counter(), 0
+    while step < cfg.train.steps:
+        batch = dataset.sample()
+        metrics = {}
+        total = 0.0
+        for loss in losses.values():
+            out = loss(batch)
+            for key, value in out.items():
+                metrics[key] = float(value.detach())
+                if key.startswith("loss_"):
+                    total = total + value
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        for name, module in models.items():
+            norm = torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
+            metrics[f"grad_norm_{name}"] = float(norm)
+        optimizer.step()
+        step += 1
+        window_steps += 1
+        if step % cfg.train.ema_every == 0:
+            if step < cfg.train.ema_start:
+                ema.module.load_state_dict(models.state_dict())
+            else:
+                ema.update_parameters(models)
+        if step % cfg.train.log_every == 0 or step == cfg.train.steps:
+            metrics["steps_per_s"] = window_steps / (time.perf_counter() - window_start)
+            window_start, window_steps = time.perf_counter(), 0
+            bar.set_postfix(diff=f"{metrics['loss_diffusion']:.3f}", value=f"{metrics['loss_value']:.3f}",
+                            sps=f"{metrics['steps_per_s']:.1f}")
+            if logger is not None:
+                for key, value in metrics.items():
+                    logger.log_scalar(f"train/{key}", value, step=step)
+        if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
+            checkpoint(step)
+        if cfg.train.eval_every and step % cfg.train.eval_every == 0:
+            quick_evaluation(cfg, ckpt_path if ckpt_path.exists() else None, logger, step)
+        bar.update(1)
+    bar.close()
+    if not ckpt_path.exists():
+        checkpoint(step)
+    return ckpt_path
+
+
+def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int) -> None:
+    """A few TDP episodes from the latest checkpoint's EMA weights, logged under ``eval/``."""
+    if ckpt_path is None:
+        return
+    bundle, models, obs_norm, act_norm = load_trained(ckpt_path)
+    env = make_eval_env(bundle, num_envs=1)
+    planner = make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, env.action_spec)["tdp"]
+    env = make_eval_env(bundle, num_envs=1, primer_from=planner)
+    max_steps = cfg.evaluate.max_steps or bundle["eval_env_spec"].get("max_episode_steps") or 1000
+    ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
+    result = evaluate_planner(env, planner, cfg.train.eval_episodes, max_steps, ref)
+    env.close()
+    if logger is not None:
+        for key in ("return_mean", "score_mean", "decisions_per_s", "replan_interval"):
+            if key in result:
+                logger.log_scalar(f"eval/{key}", result[key], step=step)
+    print(f"[train] step {step}: TDP return {result['return_mean']:.1f}")
+
+
+@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    start = time.perf_counter()
+    path = train(cfg)
+    print(f"[train] checkpoint {path} ({time.perf_counter() - start:.1f}s)")
+
+
+if __name__ == "__main__":
+    main()

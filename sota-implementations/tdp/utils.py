@@ -1,0 +1,136 @@
+"""``make_*`` builders of the TDP recipes (torchrl sota-implementations style)."""
+from __future__ import annotations
+
+import random
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from torchrl.record.loggers import Logger, get_logger
+
+from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint
+from torchrl_tdp.data import Normalizer, SegmentDataset, load_offline_data
+from torchrl_tdp.data.offline import OfflineData
+from torchrl_tdp.envs import env_from_spec, make_env
+from torchrl_tdp.factory import make_models, make_planner
+from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
+
+MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
+              "prediction", "value_hidden", "states_only", "inverse_hidden")
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def model_config(cfg: DictConfig) -> dict[str, Any]:
+    """The part of the profile that fixes the networks' shapes (saved in checkpoints)."""
+    return {k: OmegaConf.to_container(cfg.profile, resolve=True)[k] for k in MODEL_KEYS}
+
+
+def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> OfflineData:
+    """Load ``cfg.dataset.spec``; with ``generate_missing``, make the task's dataset first."""
+    try:
+        return load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
+    except FileNotFoundError:
+        if not (generate_missing and cfg.task.get("generate")):
+            raise
+    subprocess.run([sys.executable, "-m", "torchrl_tdp.data.generate", *cfg.task.generate], check=True)
+    return load_offline_data(cfg.dataset.spec)
+
+
+def make_dataset(cfg: DictConfig, data: OfflineData) -> SegmentDataset:
+    return SegmentDataset(
+        data, horizon=cfg.profile.horizon, batch_size=cfg.train.batch_size, normalizer=cfg.dataset.normalizer,
+        discount=cfg.dataset.discount, termination_penalty=cfg.dataset.termination_penalty,
+        reward_scale=cfg.dataset.reward_scale,
+    )
+
+
+def make_losses(cfg: DictConfig, models: nn.ModuleDict, obs_dim: int, action_dim: int) -> nn.ModuleDict:
+    prof, loss = cfg.profile, cfg.loss
+    common = dict(kappa=prof.kappa, layout=loss.layout, uniform_prob=loss.uniform_prob, states_only=prof.states_only)
+    losses = nn.ModuleDict({
+        "diffusion": TemporalDiffusionLoss(
+            models["denoiser"], prof.num_steps, obs_dim, action_dim, prediction=prof.prediction,
+            action_weight=loss.action_weight, crop_prob=loss.crop_prob, **common,
+        ),
+        "value": ValueGuideLoss(models["value"], prof.num_steps, obs_dim, action_dim, **common),
+    })
+    if "inverse_dynamics" in models:
+        losses["inverse_dynamics"] = InverseDynamicsLoss(models["inverse_dynamics"], obs_dim, action_dim)
+    return losses
+
+
+def make_optimizer(cfg: DictConfig, models: nn.Module) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+
+
+def make_ema(cfg: DictConfig, models: nn.Module) -> AveragedModel:
+    return AveragedModel(models, multi_avg_fn=get_ema_multi_avg_fn(cfg.train.ema_decay), use_buffers=True)
+
+
+def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger | None:
+    """wandb (offline unless ``logger.mode=online``), csv, or none."""
+    backend = cfg.logger.backend
+    if backend in ("none", None, ""):
+        return None
+    if backend not in ("wandb", "csv"):
+        raise ValueError(f"unknown logger backend {backend!r}: expected wandb, csv or none")
+    kwargs = {}
+    if backend == "wandb":
+        kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "offline": cfg.logger.mode == "offline",
+                                  "config": OmegaConf.to_container(cfg, resolve=True)}
+    logger = get_logger(backend, logger_name=str(Path(cfg.logger.dir) / backend), experiment_name=name,
+                        state_dict=state, **kwargs)
+    return logger
+
+
+def normalizers_from_bundle(bundle: dict) -> tuple[Normalizer, Normalizer]:
+    norms = bundle["normalizers"]
+    return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
+
+
+def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.ModuleDict, Normalizer, Normalizer]:
+    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers."""
+    bundle = load_checkpoint(path)
+    models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
+    weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
+    try:
+        models.load_state_dict(weights)
+    except RuntimeError as err:
+        raise ValueError(f"checkpoint {path} does not match its own model config: {err}") from err
+    models.eval()
+    return (bundle, models, *normalizers_from_bundle(bundle))
+
+
+def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int | None = None):
+    """The dataset's evaluation env, checked against the checkpoint's sizes."""
+    spec = bundle.get("eval_env_spec")
+    if not spec:
+        raise ValueError("the checkpoint records no evaluation environment (its dataset has no env spec)")
+    env_id, kwargs = env_from_spec(spec)
+    if max_steps:
+        kwargs["max_episode_steps"] = max_steps
+    env = make_env(env_id, kwargs, num_envs=num_envs, primer_from=primer_from)
+    check_dimensions(bundle, env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], f"env {env_id}")
+    return env
+
+
+def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, action_spec) -> dict[str, Any]:
+    unknown = [n for n in names if n not in cfg.planners]
+    if unknown:
+        raise KeyError(f"unknown planners {unknown}: configured ones are {sorted(cfg.planners)}")
+    return {
+        name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
+                           **({"reward_scale": cfg.dataset.reward_scale} if cfg.planners[name].type == "tdp" else {}))
+        for name in names
+    }

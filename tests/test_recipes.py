@@ -1,0 +1,127 @@
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+import evaluate as evaluate_recipe  # noqa: E402
+import train as train_recipe  # noqa: E402
+
+from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.data.generate import generate_pointmaze  # noqa: E402
+
+TINY = [
+    "profile.horizon=8", "profile.num_steps=8", "profile.dim=8", "profile.dim_mults=[1,2]",
+    "profile.value_hidden=16", "profile.num_candidates=4", "profile.top_m=2",
+    "train.batch_size=4", "train.log_every=2", "train.checkpoint_every=3", "train.ema_start=2", "train.ema_every=1",
+    "train.threads=1", "logger.backend=csv", "evaluate.max_steps=12", "evaluate.episodes=2", "evaluate.num_envs=2",
+]
+
+
+@pytest.fixture(scope="module")
+def maze_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("minari")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MINARI_DATASETS_PATH", str(root))
+    generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
+    yield root
+    mp.undo()
+
+
+def config(run_dir, *overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("config", overrides=[*TINY, f"run_dir={run_dir}", *overrides])
+
+
+def _weights(path):
+    return load_checkpoint(path)["models"]
+
+
+def test_killed_run_resumes_at_saved_step_with_same_state(maze_data, tmp_path, monkeypatch):
+    straight = train_recipe.train(config(tmp_path / "straight", "train.steps=6"))
+    # a run that dies at step 5 leaves the step-3 checkpoint as the latest
+    calls = {"n": 0}
+    original = train_recipe.make_losses
+
+    def dying_losses(*args, **kwargs):
+        losses = original(*args, **kwargs)
+        forward = losses["value"].forward
+
+        def maybe_die(td):
+            calls["n"] += 1
+            if calls["n"] == 5:
+                raise KeyboardInterrupt("killed")
+            return forward(td)
+
+        losses["value"].forward = maybe_die
+        return losses
+
+    monkeypatch.setattr(train_recipe, "make_losses", dying_losses)
+    with pytest.raises(KeyboardInterrupt):
+        train_recipe.train(config(tmp_path / "killed", "train.steps=6"))
+    monkeypatch.setattr(train_recipe, "make_losses", original)
+    saved = load_checkpoint(tmp_path / "killed" / "checkpoint.pt")
+    assert saved["step"] == 3
+    assert not list((tmp_path / "killed").glob(".checkpoint.pt.*"))
+    resumed = train_recipe.train(config(tmp_path / "killed", "train.steps=6"))
+    a, b = load_checkpoint(straight), load_checkpoint(resumed)
+    assert b["step"] == 6
+    for key in a["models"]:
+        torch.testing.assert_close(a["models"][key], b["models"][key])
+    assert a["optimizer"]["state"].keys() == b["optimizer"]["state"].keys()
+    for k in a["optimizer"]["state"]:
+        torch.testing.assert_close(a["optimizer"]["state"][k]["exp_avg"], b["optimizer"]["state"][k]["exp_avg"])
+
+
+def test_failed_write_keeps_previous_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    bundle = {"step": 1, "config": {}, "obs_dim": 1, "action_dim": 1, "models": {}, "normalizers": {}}
+    save_checkpoint(path, bundle)
+
+    def broken_save(obj, f):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {**bundle, "step": 2})
+    monkeypatch.undo()
+    assert load_checkpoint(path)["step"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_bad_checkpoints_and_config_keys(maze_data, tmp_path):
+    corrupted = tmp_path / "corrupted.pt"
+    corrupted.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="corrupted"):
+        load_checkpoint(corrupted)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(ConfigCompositionException):
+        config(tmp_path, "train.learning_rate=1")
+    ckpt = train_recipe.train(config(tmp_path / "run", "train.steps=2"))
+    bundle = load_checkpoint(ckpt)
+    bundle["eval_env_spec"] = {"id": "Hopper-v5", "kwargs": {}, "max_episode_steps": 10}  # the wrong env
+    save_checkpoint(tmp_path / "hopper.pt", {k: v for k, v in bundle.items() if k not in ("format", "versions")})
+    cfg = config(tmp_path / "run", f"evaluate.checkpoint={tmp_path / 'hopper.pt'}")
+    with pytest.raises(ValueError, match="observations of size 6 and actions of size 2.*Hopper-v5 has observations of size 11"):
+        evaluate_recipe.evaluate(cfg)
+    # a checkpoint from another model config is not resumed into
+    with pytest.raises(ValueError, match="model config"):
+        train_recipe.train(config(tmp_path / "run", "train.steps=4", "profile.dim=16"))
+
+
+def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
+    cfg = config(tmp_path, "train.steps=2", "evaluate.planners=[tdp,diffuser]")
+    train_recipe.train(cfg)
+    results = evaluate_recipe.evaluate(cfg)
+    assert set(results) == {"tdp", "diffuser"}
+    assert results["diffuser"]["denoise_steps_per_decision"] == 8
+    out = Path(cfg.evaluate.out_dir)
+    assert (out / "results.json").exists() and (out / "returns.png").exists() and (out / "plans.png").exists()
+    assert "| tdp |" in (out / "table.md").read_text()

@@ -15,3 +15,10 @@ setup: $(VENV)/.installed
 
 test: setup
 	$(PY) -m pytest tests
+
+# datasets made here live in the repo's .minari/ unless MINARI_DATASETS_PATH says otherwise
+export MINARI_DATASETS_PATH ?= $(CURDIR)/.minari
+
+.PHONY: demo
+demo: setup
+	$(PY) sota-implementations/tdp/demo.py

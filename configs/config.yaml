@@ -25,7 +25,7 @@ loss:
 train:
   steps: ${profile.train_steps}
   batch_size: ${profile.batch_size}
-  lr: 2.0e-4
+  lr: ${profile.lr}
   weight_decay: 0.0
   grad_clip: 1.0
   ema_decay: 0.995

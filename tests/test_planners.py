@@ -156,6 +156,10 @@ def test_rollout_on_hopper_resets_state_at_episode_start():
     assert int(is_init.sum()) >= 2  # random tiny models fall: several episodes
     assert torch.equal(td["planner", "replanned"].squeeze(-1), is_init)
     assert bool((td["planner", "steps_since_replan"].squeeze(-1)[is_init] == 0).all())
+    # PreviousReward hands each decision the reward of the step before it (0 after a reset)
+    prev = td["previous_reward"].squeeze(-1)
+    assert bool((prev[is_init] == 0).all())
+    assert torch.equal(prev[1:][~is_init[1:]], td["next", "reward"].squeeze(-1)[:-1][~is_init[1:]])
     low, high = env.action_spec.space.low, env.action_spec.space.high
     assert bool(((td["action"] >= low) & (td["action"] <= high)).all())
 

@@ -56,7 +56,7 @@ def evaluate_planner(
     batch = env.batch_size.numel() if len(env.batch_size) else 1
     rounds = math.ceil(num_episodes / batch)
     timed = TimedPolicy(planner)
-    returns, lengths, calls, intervals, rollouts = [], [], [], [], []
+    returns, lengths, calls, intervals, criteria, rollouts = [], [], [], [], [], []
     for r in range(rounds):
         env.set_seed(seed + 1000 * r)
         td = env.rollout(max_steps, timed, break_when_any_done=False)
@@ -73,6 +73,9 @@ def evaluate_planner(
             calls.extend(ep["planner", "denoise_steps"].reshape(-1).tolist())
             replans = int(ep["planner", "replanned"].sum())
             intervals.append(n / max(replans, 1))
+            if ("planner", "criterion") in ep.keys(include_nested=True):
+                values = ep["planner", "criterion"].reshape(-1)
+                criteria.append(values[~values.isnan()])
         if keep_rollouts:
             rollouts.append(td)
     seconds = np.asarray(timed.seconds)
@@ -90,6 +93,10 @@ def evaluate_planner(
         "replan_interval": float(np.mean(intervals)),
         "returns": returns,
     }
+    if criteria and sum(c.numel() for c in criteria):
+        # where to set a replanning threshold: the criterion's quantiles on these rollouts
+        qs = torch.tensor([0.5, 0.9, 0.95, 0.99])
+        result["criterion_quantiles"] = dict(zip(("q50", "q90", "q95", "q99"), torch.quantile(torch.cat(criteria), qs).tolist()))
     if ref_scores is not None:
         scores = normalized_score(returns_np, *ref_scores)
         result["score_mean"] = float(scores.mean())

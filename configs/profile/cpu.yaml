@@ -7,7 +7,7 @@ dim: 16
 dim_mults: [1, 2, 4]
 kernel_size: 5
 level_conditioning: position
-prediction: epsilon
+prediction: x0          # Diffuser: predict_epsilon=False (epsilon amplifies errors 30x at level K)
 value_hidden: 128
 states_only: false
 inverse_hidden: 256
@@ -17,3 +17,4 @@ num_candidates: 16
 top_m: 4
 eval_episodes: 5
 eval_envs: 5
+lr: 1.0e-3           # short CPU runs learn faster with a higher rate than Diffuser's 2e-4

@@ -7,7 +7,7 @@ dim: 32
 dim_mults: [1, 2, 4, 8]
 kernel_size: 5
 level_conditioning: position
-prediction: epsilon
+prediction: x0          # Diffuser: predict_epsilon=False (epsilon amplifies errors 30x at level K)
 value_hidden: 256
 states_only: false
 inverse_hidden: 256
@@ -17,3 +17,4 @@ num_candidates: 64
 top_m: 8
 eval_episodes: 15
 eval_envs: 15
+lr: 2.0e-4

@@ -42,6 +42,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
     """
 
+    diagnostic_keys: tuple[str, ...] = DIAGNOSTIC_KEYS
+
     def __init__(
         self,
         denoiser: nn.Module,
@@ -95,7 +97,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.out_keys = (
             [action_key]
             + [("next", state_key, k) for k in STATE_KEYS]
-            + [(state_key, k) for k in DIAGNOSTIC_KEYS]
+            + [(state_key, k) for k in self.diagnostic_keys]
         )
 
     # -- sizes ----------------------------------------------------------------------------

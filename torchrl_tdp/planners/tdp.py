@@ -8,7 +8,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from torchrl_tdp.diffusion import plan_levels, refinement_schedule, triangular_schedule
-from torchrl_tdp.planners.base import DiffusionPlannerBase
+from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
 REPLAN_CRITERIA = ("value", "state", "interval", "never")
 
@@ -28,8 +28,12 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     - ``"interval"``: every ``interval`` decisions;  ``"never"``: only at episode start.
 
     ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
-    only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step.
+    only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
+    ``("planner", "criterion")``, the replanning criterion's value (NaN where none was computed),
+    to calibrate ``threshold`` on rollouts.
     """
+
+    diagnostic_keys = (*DIAGNOSTIC_KEYS, "criterion")
 
     def __init__(
         self,
@@ -102,8 +106,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         steps_since = state["steps_since_replan"].reshape(n)
         replanned = is_init.clone()
         calls = torch.zeros(n, dtype=torch.long, device=obs.device)
+        criterion = torch.full((n,), float("nan"), device=obs.device)
         if self.replan == "state":
-            replanned |= ~is_init & (self._state_criterion(obs, plans[:, 0]) > self.threshold)
+            criterion = torch.where(is_init, criterion, self._state_criterion(obs, plans[:, 0]))
+            replanned |= ~is_init & (criterion > self.threshold)
         elif self.replan == "interval":
             replanned |= steps_since + 1 >= self.interval
         refine = ~replanned
@@ -119,8 +125,8 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                         "add torchrl_tdp.envs.PreviousReward() to the env"
                     )
                 reward = tensordict.get(self.reward_key).reshape(n).to(obs)[idx]
-                td_error = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
-                replanned[idx] = td_error > self.threshold
+                criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
+                replanned[idx] = criterion[idx] > self.threshold
         if bool(replanned.any()):
             idx = replanned.nonzero().squeeze(-1)
             plans[idx], values[idx] = self._triangular(obs[idx])
@@ -133,5 +139,5 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
             "last_value": values[:, :1],
             "steps_since_replan": steps_since.unsqueeze(-1),
         }
-        diagnostics = {"replanned": replanned, "denoise_steps": calls, "value": values[:, 0]}
+        diagnostics = {"replanned": replanned, "denoise_steps": calls, "value": values[:, 0], "criterion": criterion}
         return action, new_state, diagnostics

@@ -1,0 +1,161 @@
+"""Per-decision latency of every planner on one model and one batch, in one process.
+
+    python benchmarks/latency.py --checkpoint runs/pointmaze_umaze-cpu/checkpoint.pt
+
+For each planner: the median wall time of a decision over ``--repeats`` (after warm-up), on a
+batch of ``--envs`` observations, and decisions/s. Also one guided denoising step on the same
+batch (the unit TDP's refinement is compared with), TDP's triangular initial plan, and TDP's
+mean decision *including its replans* measured in real rollouts of the checkpoint's evaluation
+env (random observations would not replan as a real episode does).
+Prints a markdown table and writes JSON (``--out``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+from utils import load_trained, make_eval_env  # noqa: E402
+
+from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_step  # noqa: E402
+from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.factory import make_planner  # noqa: E402
+
+PLANNERS = {
+    "tdp": {"type": "tdp", "replan": "value"},
+    "diffuser": {"type": "diffuser"},
+    "ddim": {"type": "diffuser", "sampler": "ddim", "stride": 4},
+    "warm_start": {"type": "diffuser", "warm_start_level": 5},
+    "diffuser_interval": {"type": "diffuser", "replan_interval": 8},
+}
+
+
+def median_time(fn, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def mean_sequence_time(planner, n: int, steps: int) -> float:
+    """Mean wall time of ``steps`` consecutive decisions (state carried), after a first plan."""
+    td = planner(observations(planner, n, True))
+    total = 0.0
+    for _ in range(steps):
+        td = observations(planner, n, False, td["next"].select("planner"))
+        start = time.perf_counter()
+        td = planner(td)
+        total += time.perf_counter() - start
+    return total / steps
+
+
+def observations(planner, n: int, init: bool, state=None) -> TensorDict:
+    td = TensorDict({
+        "observation": planner.obs_normalizer.unnormalize(torch.randn(n, planner.obs_dim) * 0.5),
+        "is_init": torch.full((n, 1), init),
+        "previous_reward": torch.zeros(n, 1),
+    }, batch_size=[n])
+    if state is not None:
+        td.update(state)
+    return td
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--envs", type=int, default=1, help="observations planned together (batch of envs)")
+    parser.add_argument("--candidates", type=int, default=None, help="M (default: the checkpoint's config)")
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--threshold", type=float, default=None, help="TDP value-criterion threshold (default: config)")
+    parser.add_argument("--rollout-episodes", type=int, default=2, help="episodes for TDP's average with replans")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latency.json")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    bundle, models, obs_norm, act_norm = load_trained(args.checkpoint)
+    cfg = bundle["config"]
+    model_cfg = bundle["model_config"]
+    m = args.candidates or cfg["profile"]["num_candidates"]
+    guide = cfg["guide"]
+    threshold = cfg["planners"]["tdp"]["threshold"] if args.threshold is None else args.threshold
+    common = {"num_candidates": m, "guide": guide}
+    planners = {}
+    for name, options in PLANNERS.items():
+        extra = {"top_m": cfg["profile"]["top_m"], "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
+        planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm)
+    n = args.envs
+    results = {}
+
+    # one guided denoising step on the same batch of N * M plans
+    tdp = planners["tdp"]
+    x = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim)
+    state = torch.randn(n * m, tdp.obs_dim)
+    levels = tdp.final_levels.clone()
+    levels[-1] = model_cfg["num_steps"]
+    step = lambda: reverse_step(  # noqa: E731
+        models["denoiser"], tdp.schedule, x, levels, tdp.final_levels, value_fn=models["value"],
+        guide=GuideConfig(**guide), condition=lambda z: condition_first_state(z, state))
+    results["guided_step"] = median_time(step, args.repeats)
+
+    init_td = observations(tdp, n, True)
+    results["tdp_triangular"] = median_time(lambda: tdp(init_td.clone()), args.repeats)
+    carried = tdp(init_td.clone())["next"].select("planner")
+    never = make_planner({**PLANNERS["tdp"], **common, "top_m": cfg["profile"]["top_m"], "replan": "never"},
+                         models, model_cfg, obs_norm, act_norm)
+    refine_td = observations(tdp, n, False, carried)
+    results["tdp_refinement"] = median_time(lambda: never(refine_td.clone()), args.repeats)
+    for name in ("diffuser", "ddim", "warm_start"):
+        planner = planners[name]
+        first = planner(observations(planner, n, True))["next"].select("planner")
+        td = observations(planner, n, False, first)
+        results[name] = median_time(lambda: planner(td.clone()), max(3, args.repeats // 4))
+    results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
+
+    # TDP's average decision including replans, from real rollouts of the evaluation env
+    env = make_eval_env(bundle, num_envs=n, primer_from=tdp)
+    max_steps = bundle["eval_env_spec"].get("max_episode_steps") or 1000
+    rollout = evaluate_planner(env, tdp, args.rollout_episodes, max_steps)
+    env.close()
+    replan_interval = rollout["replan_interval"]
+    results["tdp_average"] = rollout["decision_latency_mean_s"]
+
+    rows = []
+    for name, seconds in results.items():
+        rows.append((name, seconds, n / seconds, results["diffuser"] / seconds))
+    table = ["| decision | latency (s) | decisions/s | Diffuser (K steps) / this |", "|---|---|---|---|"]
+    table += [f"| {r[0]} | {r[1]:.4f} | {r[2]:.2f} | {r[3]:.1f}x |" for r in rows]
+    summary = {
+        "refinement_over_guided_step": results["tdp_refinement"] / results["guided_step"],
+        "diffuser_over_tdp_average": results["diffuser"] / results["tdp_average"],
+        "tdp_replan_interval": replan_interval,
+        "tdp_rollout_denoise_steps_per_decision": rollout["denoise_steps_per_decision"],
+        "tdp_rollout_decisions_per_s": rollout["decisions_per_s"],
+    }
+    text = "\n".join(table) + "\n\n" + "\n".join(f"- {k}: {v:.3f}" for k, v in summary.items())
+    print(f"checkpoint {args.checkpoint}, K={model_cfg['num_steps']}, H={model_cfg['horizon']}, "
+          f"M={m}, envs={n}, threads={args.threads}, repeats={args.repeats}")
+    print(text)
+    out = {"checkpoint": str(args.checkpoint), "num_steps": model_cfg["num_steps"], "horizon": model_cfg["horizon"],
+           "candidates": m, "envs": n, "threads": args.threads, "repeats": args.repeats, "threshold": threshold,
+           "latency_s": results, "summary": summary}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -11,7 +11,7 @@ prediction: x0          # Diffuser: predict_epsilon=False (epsilon amplifies err
 value_hidden: 128
 states_only: false
 inverse_hidden: 256
-train_steps: 4000
+train_steps: 6000
 batch_size: 32
 num_candidates: 16
 top_m: 4

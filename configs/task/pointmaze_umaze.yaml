@@ -2,4 +2,4 @@ name: pointmaze_umaze
 dataset: minari:tdp/pointmaze/umaze-dense-v0
 generate: [pointmaze-umaze, --reward, dense]
 termination_penalty: null
-replan_threshold: 1.0
+replan_threshold: 0.5   # q99 of the value criterion on umaze rollouts was 0.36-0.58

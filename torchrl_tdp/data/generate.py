@@ -1,9 +1,11 @@
 """Make offline datasets here, in Minari's format: ``python -m torchrl_tdp.data.generate NAME``.
 
 Names: ``pointmaze-umaze``, ``pointmaze-medium``, ``pointmaze-large`` (``--reward sparse`` for
-sparse rewards). Datasets are written under ``$MINARI_DATASETS_PATH`` (default
-``~/.minari/datasets``) as ``tdp/pointmaze/<maze>-<reward>-v0`` with a dataset card
-(``card.json``) beside the data.
+sparse rewards), written as ``tdp/pointmaze/<maze>-<reward>-v0``; and ``<env>-<kind>`` for
+``env`` in hopper, walker2d, halfcheetah and ``kind`` in random, medium, medium-replay, expert,
+medium-expert (from the committed behaviour policies), written as ``tdp/<env>/<kind>-v0``.
+Datasets go under ``$MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``) with a dataset
+card (``card.json``) beside the data.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from torchrl_tdp.data import pointmaze
+from torchrl_tdp.data import locomotion, pointmaze
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
@@ -111,9 +113,12 @@ def generate_pointmaze(
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="tdp-generate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=[f"pointmaze-{m}" for m in pointmaze.MAZES])
+    names = [f"pointmaze-{m}" for m in pointmaze.MAZES]
+    names += [f"{env}-{kind}" for env in locomotion.ENVS for kind in locomotion.KINDS]
+    parser.add_argument("name", choices=names)
     parser.add_argument("--reward", choices=["dense", "sparse"], default="dense")
-    parser.add_argument("--steps", type=int, default=None, help="total environment steps (default 1M)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="total environment steps (default: 1M for mazes, 200k for locomotion)")
     parser.add_argument("--episode-steps", type=int, default=1000)
     parser.add_argument("--action-noise", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
@@ -121,10 +126,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--overwrite", action="store_true")
     parser.add_argument("--card", type=Path, default=None, help="also write the card to this file")
     args = parser.parse_args(argv)
-    maze = args.name.split("-", 1)[1]
-    card = generate_pointmaze(
-        maze, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite
-    )
+    family, kind = args.name.split("-", 1)
+    if family == "pointmaze":
+        card = generate_pointmaze(
+            kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite
+        )
+    else:
+        card = locomotion.generate_locomotion(family, kind, args.steps or 200_000, args.seed, args.dataset_id, args.overwrite)
     text = json.dumps(card, indent=2)
     print(text)
     if args.card:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from torchrl_tdp.data import locomotion, pointmaze
+from torchrl_tdp.data.offline import fresh_dataset_path
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
@@ -42,15 +42,10 @@ def generate_pointmaze(
     """Generate a PointMaze dataset with the waypoint controller; returns its card."""
     import minari
     from minari.data_collector import EpisodeBuffer
-    from minari.storage import get_dataset_path
 
     dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type)
     total_steps = total_steps or DEFAULT_STEPS[maze]
-    path = get_dataset_path(dataset_id)
-    if path.exists():
-        if not overwrite:
-            raise FileExistsError(f"dataset {dataset_id} already exists at {path}; pass overwrite=True (--overwrite)")
-        shutil.rmtree(path)
+    path = fresh_dataset_path(dataset_id, overwrite)
     start = time.perf_counter()
     env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
     controller = pointmaze.WaypointController.for_env(env, action_noise=action_noise)

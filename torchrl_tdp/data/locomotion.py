@@ -15,6 +15,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_tdp.data.behavior import load_behavior_policy, make_behavior_env
+from torchrl_tdp.data.offline import fresh_dataset_path
 from torchrl_tdp.envs.scores import D4RL_REF_SCORES
 
 ENVS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
@@ -22,8 +23,8 @@ KINDS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 POLICIES = Path(__file__).parent / "policies"
 
 
-def manifest(env_name: str) -> dict:
-    path = POLICIES / env_name / "manifest.json"
+def manifest(env_name: str, policies_dir: Path = POLICIES) -> dict:
+    path = Path(policies_dir) / env_name / "manifest.json"
     if not path.exists():
         raise FileNotFoundError(
             f"no behaviour policies for {env_name} at {path}: train them with "
@@ -32,12 +33,12 @@ def manifest(env_name: str) -> dict:
     return json.loads(path.read_text())
 
 
-def _sources(env_name: str, kind: str) -> list[Path | None]:
+def _sources(env_name: str, kind: str, policies_dir: Path) -> list[Path | None]:
     """Policy files to sample from, in order (``None`` = uniform random actions)."""
     if kind == "random":
         return [None]
-    roles = manifest(env_name)
-    folder = POLICIES / env_name
+    roles = manifest(env_name, policies_dir)
+    folder = Path(policies_dir) / env_name
     if kind == "medium":
         return [folder / roles["medium"]["file"]]
     if kind == "expert":
@@ -47,11 +48,12 @@ def _sources(env_name: str, kind: str) -> list[Path | None]:
     return [folder / f for f in roles["replay"]["files"]]
 
 
-def collect(env_name: str, kind: str, total_steps: int, seed: int = 0, progress: bool = True):
+def collect(env_name: str, kind: str, total_steps: int, seed: int = 0, progress: bool = True,
+            policies_dir: Path = POLICIES):
     """Episodes (Minari buffers dicts) of ``total_steps`` steps in all."""
     from tqdm import tqdm
 
-    sources = _sources(env_name, kind)
+    sources = _sources(env_name, kind, policies_dir)
     share = [total_steps // len(sources)] * len(sources)
     share[-1] += total_steps - sum(share)
     episodes = []
@@ -86,26 +88,21 @@ def collect(env_name: str, kind: str, total_steps: int, seed: int = 0, progress:
 
 
 def generate_locomotion(env_name: str, kind: str, total_steps: int = 200_000, seed: int = 0,
-                        dataset_id: str | None = None, overwrite: bool = False, progress: bool = True) -> dict:
+                        dataset_id: str | None = None, overwrite: bool = False, progress: bool = True,
+                        policies_dir: Path = POLICIES) -> dict:
     """Write ``tdp/<env>/<kind>-v0`` as a local Minari dataset; returns its card."""
-    import shutil
     import time
 
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
-    from minari.storage import get_dataset_path
 
     if env_name not in ENVS or kind not in KINDS:
         raise ValueError(f"unknown locomotion dataset {env_name}-{kind}: envs {sorted(ENVS)}, kinds {KINDS}")
     dataset_id = dataset_id or f"tdp/{env_name}/{kind}-v0"
-    path = get_dataset_path(dataset_id)
-    if path.exists():
-        if not overwrite:
-            raise FileExistsError(f"dataset {dataset_id} already exists at {path}; pass overwrite=True (--overwrite)")
-        shutil.rmtree(path)
+    path = fresh_dataset_path(dataset_id, overwrite)
     start = time.perf_counter()
-    episodes = collect(env_name, kind, total_steps, seed, progress)
+    episodes = collect(env_name, kind, total_steps, seed, progress, policies_dir)
     ref_min, ref_max = D4RL_REF_SCORES[env_name]
     env = gym.make(ENVS[env_name])
     minari.create_dataset_from_buffers(

@@ -51,6 +51,20 @@ class OfflineData:
         return normalized_score(episode_return, self.ref_min_score, self.ref_max_score)
 
 
+def fresh_dataset_path(dataset_id: str, overwrite: bool = False):
+    """The local Minari folder for a dataset about to be written (removed first with ``overwrite``)."""
+    import shutil
+
+    from minari.storage import get_dataset_path
+
+    path = get_dataset_path(dataset_id)
+    if path.exists():
+        if not overwrite:
+            raise FileExistsError(f"dataset {dataset_id} already exists at {path}; pass overwrite=True (--overwrite)")
+        shutil.rmtree(path)
+    return path
+
+
 def parse_spec(spec: str) -> tuple[str, str]:
     """``"minari:D4RL/pointmaze/umaze-v2"`` -> ``("minari", "D4RL/pointmaze/umaze-v2")``."""
     source, sep, name = spec.partition(":")

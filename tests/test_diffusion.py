@@ -148,7 +148,8 @@ def test_reverse_steps_reach_the_data(sampler):
     x = torch.randn(8, 4, 2)
     g = torch.Generator().manual_seed(1)
     for lv, nxt in full_schedule(4, 20, stride=1 if sampler == "ddpm" else 5).steps:
-        x = reverse_step(_Oracle(sched, target), sched, x, lv, nxt, sampler=sampler, generator=g)
+        x, values = reverse_step(_Oracle(sched, target), sched, x, lv, nxt, sampler=sampler, generator=g)
+        assert values is None
     torch.testing.assert_close(x, target.expand_as(x), atol=1e-4, rtol=0)
 
 
@@ -158,7 +159,7 @@ def test_reverse_step_keeps_static_positions_and_condition():
     state = torch.randn(3, 1)
     cond = lambda z: condition_first_state(z, state)  # noqa: E731
     lv, nxt = torch.tensor([2, 4, 6, 6]), torch.tensor([1, 3, 5, 6])
-    out = reverse_step(_Oracle(sched, torch.zeros(2)), sched, x, lv, nxt, condition=cond)
+    out, _ = reverse_step(_Oracle(sched, torch.zeros(2)), sched, x, lv, nxt, condition=cond)
     assert torch.equal(out[:, 3], x[:, 3])
     assert torch.equal(out[:, 0, :1], state)
 
@@ -170,12 +171,13 @@ def test_guidance_pushes_towards_higher_value():
     lv, nxt = torch.full((3,), 8), torch.full((3,), 7)
     denoiser = _Oracle(sched, torch.zeros(2))
     g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
-    plain = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
-    guided = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0), generator=g2)
+    plain, _ = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
+    guided, values = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0), generator=g2)
+    assert values.shape == (16,)
     assert float(guided.sum()) > float(plain.sum())
     # below t_stopgrad no guidance is applied
     lv, nxt = torch.full((3,), 2), torch.full((3,), 1)
     g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
-    a = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
-    b = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0, t_stopgrad=2), generator=g2)
+    a, _ = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
+    b, _ = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0, t_stopgrad=2), generator=g2)
     assert torch.equal(a, b)

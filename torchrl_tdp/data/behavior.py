@@ -1,14 +1,17 @@
 """Behaviour policies for the locomotion datasets, trained here with TorchRL's PPO.
 
-``python -m torchrl_tdp.data.behavior Hopper-v5 --frames 1000000 --out behavior/hopper``
+``python -m torchrl_tdp.data.behavior train Hopper-v5 --frames 1000000 --out behavior_runs/hopper``
 trains a 64x64 Gaussian (tanh) policy with ``ClipPPOLoss``, ``GAE``, a ``Collector`` and a
 replay buffer, saving a snapshot (policy weights and observation statistics, well under 1 MB)
 every ``--snapshot-every`` frames and a resumable checkpoint beside them. Snapshots are what the
-datasets are sampled from (``torchrl_tdp.data.generate hopper-medium``).
+datasets are sampled from: ``python -m torchrl_tdp.data.behavior select behavior_runs/hopper
+torchrl_tdp/data/policies/hopper`` evaluates them and copies the chosen ones with a manifest, and
+``python -m torchrl_tdp.data.generate hopper-medium`` samples the data.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -151,17 +154,63 @@ def save_checkpoint_plain(path: Path, state: dict) -> None:
     tmp.replace(path)
 
 
+def select_snapshots(run: Path, dest: Path, episodes: int = 10, medium_fraction: tuple[float, float] = (1 / 3, 1 / 2)) -> dict:
+    """Evaluate every snapshot of a PPO run; copy the expert (best mean return), the medium (mean
+    closest to the middle of ``medium_fraction`` of the best) and the replay sequence (all
+    snapshots up to the medium) into ``dest`` with a ``manifest.json`` (sizes, returns, sha256)."""
+    snapshots = sorted(run.glob("snapshot_*.pt"))
+    if not snapshots:
+        raise FileNotFoundError(f"no snapshots in {run}")
+    scores = {}
+    for path in tqdm(snapshots, desc="evaluate snapshots"):
+        env, actor, snap = load_behavior_policy(path)
+        scores[path] = (*evaluate_behavior(env, actor, episodes), snap["frames"])
+        env.close()
+    best = max(scores, key=lambda p: scores[p][0])
+    target = scores[best][0] * sum(medium_fraction) / 2
+    medium = min((p for p in scores if scores[p][2] <= scores[best][2]), key=lambda p: abs(scores[p][0] - target))
+    replay = [p for p in snapshots if scores[p][2] <= scores[medium][2]]
+    dest.mkdir(parents=True, exist_ok=True)
+    entries = {}
+    for path in sorted({best, medium, *replay}):
+        (dest / path.name).write_bytes(path.read_bytes())
+        mean, std, frames = scores[path]
+        entries[path.name] = {"frames": frames, "return_mean": mean, "return_std": std, "episodes": episodes,
+                              "bytes": path.stat().st_size, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    env_id = torch.load(best, weights_only=True)["env_id"]
+    manifest = {
+        "env": env_id, "algorithm": "PPO (torchrl ClipPPOLoss + GAE), 64x64 tanh MLPs, TanhNormal policy",
+        "frames_trained": max(s[2] for s in scores.values()),
+        "expert": {"file": best.name}, "medium": {"file": medium.name},
+        "replay": {"files": [p.name for p in replay]},
+        "files": entries,
+        "all_snapshots": {p.name: {"frames": s[2], "return_mean": s[0], "return_std": s[1]} for p, s in scores.items()},
+    }
+    (dest / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("env_id")
-    parser.add_argument("--frames", type=int, default=1_000_000)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--snapshot-every", type=int, default=50_000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1)
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train PPO and save snapshots")
+    train.add_argument("env_id")
+    train.add_argument("--frames", type=int, default=1_000_000)
+    train.add_argument("--out", type=Path, required=True)
+    train.add_argument("--snapshot-every", type=int, default=50_000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--threads", type=int, default=1)
+    select = sub.add_parser("select", help="evaluate snapshots and copy the chosen ones with a manifest")
+    select.add_argument("run", type=Path)
+    select.add_argument("dest", type=Path)
+    select.add_argument("--episodes", type=int, default=10)
+    select.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    train_ppo(args.env_id, args.frames, args.out, args.snapshot_every, args.seed)
+    if args.command == "train":
+        train_ppo(args.env_id, args.frames, args.out, args.snapshot_every, args.seed)
+    else:
+        print(json.dumps(select_snapshots(args.run, args.dest, args.episodes), indent=2))
 
 
 if __name__ == "__main__":

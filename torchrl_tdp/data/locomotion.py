@@ -28,7 +28,8 @@ def manifest(env_name: str, policies_dir: Path = POLICIES) -> dict:
     if not path.exists():
         raise FileNotFoundError(
             f"no behaviour policies for {env_name} at {path}: train them with "
-            f"`python -m torchrl_tdp.data.behavior {ENVS[env_name]} --out ...` and select snapshots"
+            f"`python -m torchrl_tdp.data.behavior train {ENVS[env_name]} --out RUN`, then choose snapshots with "
+            f"`python -m torchrl_tdp.data.behavior select RUN {path.parent}`"
         )
     return json.loads(path.read_text())
 

@@ -51,9 +51,10 @@ def reverse_step(
     prediction: str = "epsilon",
     clip_denoised: float | None = None,
     generator: torch.Generator | None = None,
-) -> torch.Tensor:
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Move every position of ``x [B, T, D]`` from ``levels`` to ``next_levels`` (``[T]`` or
-    ``[B, T]``), with one denoiser call.
+    ``[B, T]``), with one denoiser call. Returns ``(x_next, values)``: ``values [B]`` is ``J``
+    at the last guidance step (what Diffuser ranks its samples by), ``None`` without guidance.
 
     ``sampler="ddpm"`` samples the posterior ``q(x_{l'} | x_l, x0_hat)`` (any jump ``l - l'``);
     ``"ddim"`` takes the DDIM update with noise scale ``eta``. Positions whose level does not
@@ -66,10 +67,11 @@ def reverse_step(
     next_levels = next_levels.expand(batch_shape)
     moving = (next_levels < levels).unsqueeze(-1)
     _, post_var = schedule.posterior(x, x, levels, next_levels)
+    values = None
     if guide is not None and value_fn is not None and guide.n_guide_steps > 0:
         guided = moving & (levels > guide.t_stopgrad).unsqueeze(-1)
         for _ in range(guide.n_guide_steps):
-            _, grad = value_and_grad(value_fn, x, levels)
+            values, grad = value_and_grad(value_fn, x, levels)
             if guide.scale_grad_by_std:
                 grad = post_var * grad
             x = condition(x + guide.scale * grad * guided)
@@ -95,7 +97,7 @@ def reverse_step(
         x_next = x_next + sigma2.sqrt() * noise
     else:
         raise ValueError(f"unknown sampler {sampler!r}: expected 'ddpm' or 'ddim'")
-    return condition(torch.where(moving, x_next, x))
+    return condition(torch.where(moving, x_next, x)), values
 
 
 def condition_first_state(x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:

@@ -212,9 +212,15 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def _noise(self, *shape: int, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(*shape, dtype=like.dtype, device=like.device)
 
-    def _run_stages(self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor) -> torch.Tensor:
-        """Walk ``stages`` on candidate plans ``x [N * M, T, D]`` conditioned on ``obs [N, obs]``."""
+    def _run_stages(self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Walk ``stages`` on candidate plans ``x [N * M, T, D]`` conditioned on ``obs [N, obs]``.
+
+        Returns the plans and their values ``[N * M]``: ``J`` from the last guidance step, as
+        Diffuser ranks its samples (no extra value call), or ``J`` of the final plans at
+        ``self.final_levels`` when sampling is unguided.
+        """
         state = obs.repeat_interleave(x.shape[0] // obs.shape[0], dim=0)
+        values = None
 
         def condition(z: torch.Tensor) -> torch.Tensor:
             return condition_first_state(z, state)
@@ -224,13 +230,15 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                 x = torch.cat([x, self._noise(x.shape[0], stage.append, self.transition_dim, like=state)], dim=1)
             x = condition(x)
             for levels, next_levels in stage.steps:
-                x = reverse_step(
+                x, values = reverse_step(
                     self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
                     condition=condition, value_fn=self.value_network, guide=self.guide,
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
                     clip_denoised=self.clip_denoised,
                 )
-        return x
+        if values is None:
+            values = self._values(x, self.final_levels)
+        return x, values
 
     def _values(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
         """``J`` of plans ``x [B, T, D]`` at ``levels [T]`` -> ``[B]`` (zeros without a value net)."""

@@ -52,8 +52,7 @@ class DiffuserPlanner(DiffusionPlannerBase):
             x0 = start.repeat_interleave(m, dim=0)
             levels = torch.full(x0.shape[:-1], self.warm_start_level, dtype=torch.long, device=x0.device)
             x, stage = self.schedule.q_sample(x0, levels, torch.randn_like(x0)), self.warm
-        x = self._run_stages(x, [stage], obs)
-        plans, values = self._select(x, self._values(x, self.final_levels), n)
+        plans, values = self._select(*self._run_stages(x, [stage], obs), n)
         return plans[:, 0], values[:, 0], len(stage.steps)
 
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):

@@ -89,15 +89,13 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
 
     def _triangular(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)
-        x = self._run_stages(x, self.triangular, obs)
-        return self._select(x, self._values(x, self.final_levels), obs.shape[0])
+        return self._select(*self._run_stages(x, self.triangular, obs), obs.shape[0])
 
     def _refine(self, obs: torch.Tensor, plans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n = obs.shape[0]
         repeats = self.num_candidates // plans.shape[1]
         x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
-        x = self._run_stages(x, [self.refinement], obs)
-        return self._select(x, self._values(x, self.final_levels), n)
+        return self._select(*self._run_stages(x, [self.refinement], obs), n)
 
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]

@@ -122,7 +122,7 @@ def main(argv=None) -> dict:
         planner = planners[name]
         first = planner(observations(planner, n, True))["next"].select("planner")
         td = observations(planner, n, False, first)
-        results[name] = median_time(lambda: planner(td.clone()), max(3, args.repeats // 4))
+        results[name] = median_time(lambda: planner(td.clone()), args.repeats)
     results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
 
     # TDP's average decision including replans, from real rollouts of the evaluation env

@@ -127,13 +127,15 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     # -- state ----------------------------------------------------------------------------
     def state_specs(self) -> dict[NestedKey, TensorSpec]:
         """Specs of the carried state, per env."""
-        m, h, d = self.top_m, self.horizon, self.transition_dim
         return {
-            (self.state_key, "plans"): Unbounded(shape=(m, h, d)),
-            (self.state_key, "plan_values"): Unbounded(shape=(m,)),
-            (self.state_key, "last_value"): Unbounded(shape=(1,)),
-            (self.state_key, "steps_since_replan"): Unbounded(shape=(1,), dtype=torch.int64),
+            (self.state_key, name): Unbounded(shape=shape, dtype=torch.int64 if name == "steps_since_replan" else None)
+            for name, shape in self._state_shapes.items()
         }
+
+    @property
+    def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        m, h, d = self.top_m, self.horizon, self.transition_dim
+        return {"plans": (m, h, d), "plan_values": (m,), "last_value": (1,), "steps_since_replan": (1,)}
 
     def make_tensordict_primer(self):
         """A :class:`~torchrl.envs.TensorDictPrimer` that adds the planner state to the env."""
@@ -150,9 +152,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             missing = [k for k, p in zip(keys, present) if not p]
             raise KeyError(f"planner state is incomplete, missing {missing}; use planner.make_tensordict_primer()")
         state = {}
+        shapes = self._state_shapes
         for name, key in zip(STATE_KEYS, keys):
             value = tensordict.get(key)
-            spec_shape = self.state_specs()[key].shape
+            spec_shape = shapes[name]
             if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape):
                 raise ValueError(f"planner state {key} has shape {tuple(value.shape)}, expected [..., {tuple(spec_shape)}]")
             state[name] = value.reshape(n, *spec_shape)
@@ -191,7 +194,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                 for name, (_, spec) in zip(STATE_KEYS, self.state_specs().items())
             }
         obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).float())
-        action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict.reshape(n))
+        action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict)
         action = self.action_normalizer.unnormalize(action_n)
         if self.action_low is not None:
             action = torch.maximum(torch.minimum(action, self.action_high), self.action_low)
@@ -205,7 +208,9 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def _plan(
         self, obs: torch.Tensor, is_init: torch.Tensor, state: dict[str, torch.Tensor], tensordict: TensorDictBase
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-        """``obs [N, obs]`` normalized -> normalized action ``[N, act]``, new state, diagnostics."""
+        """``obs [N, obs]`` normalized -> normalized action ``[N, act]``, new state, diagnostics.
+
+        ``tensordict`` is the input as given (batch shape ``[*B]`` with ``prod(B) == N``)."""
         raise NotImplementedError
 
     # -- candidate denoising --------------------------------------------------------------

@@ -125,3 +125,15 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     out = Path(cfg.evaluate.out_dir)
     assert (out / "results.json").exists() and (out / "returns.png").exists() and (out / "plans.png").exists()
     assert "| tdp |" in (out / "table.md").read_text()
+
+
+@pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_medium", "pointmaze_large",
+                                  "hopper_medium", "walker2d_medium", "halfcheetah_medium"])
+@pytest.mark.parametrize("profile", ["cpu", "paper"])
+def test_every_task_and_profile_composes(task, profile):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"task={task}", f"profile={profile}"])
+    assert cfg.dataset.spec.startswith(("minari:", "d4rl:"))
+    assert cfg.profile.num_steps % cfg.profile.kappa == 0
+    assert cfg.profile.num_steps == cfg.profile.horizon * cfg.profile.kappa  # kappa = K / H, as the paper sets it
+    assert cfg.planners.tdp.num_candidates % cfg.planners.tdp.top_m == 0

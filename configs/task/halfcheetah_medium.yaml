@@ -1,6 +1,7 @@
-# D4RL halfcheetah-medium-v2 (needs network on first use); datasets made here: issue 5 (tdp/halfcheetah/medium-v0)
+# halfcheetah medium, made here from the committed PPO behaviour policies (gymnasium v5 env);
+# D4RL's own data instead (needs network on first use): task.dataset=d4rl:halfcheetah-medium-v2
 name: halfcheetah_medium
-dataset: d4rl:halfcheetah-medium-v2
-generate: null
+dataset: minari:tdp/halfcheetah/medium-v0
+generate: [halfcheetah-medium]
 termination_penalty: -100.0
-replan_threshold: 10.0
+replan_threshold: 10.0   # not yet calibrated on these tasks: read criterion_quantiles in evaluate's results.json

@@ -1,6 +1,7 @@
-# D4RL hopper-medium-v2 (needs network on first use); datasets made here: issue 5 (tdp/hopper/medium-v0)
+# hopper medium, made here from the committed PPO behaviour policies (gymnasium v5 env);
+# D4RL's own data instead (needs network on first use): task.dataset=d4rl:hopper-medium-v2
 name: hopper_medium
-dataset: d4rl:hopper-medium-v2
-generate: null
+dataset: minari:tdp/hopper/medium-v0
+generate: [hopper-medium]
 termination_penalty: -100.0
-replan_threshold: 10.0
+replan_threshold: 10.0   # not yet calibrated on these tasks: read criterion_quantiles in evaluate's results.json

@@ -103,6 +103,8 @@ def test_set_keys_renames():
     assert "loss_inverse_dynamics" in inv(renamed).keys()
     with pytest.raises(ValueError, match="not an accepted"):
         diff.set_keys(reward="r")
+    with pytest.raises(ValueError, match="not an accepted"):
+        diff.set_keys(value_target="ret")  # the diffusion loss reads no value target
 
 
 def test_bad_batches_are_named():

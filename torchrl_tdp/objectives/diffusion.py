@@ -21,13 +21,11 @@ class _PlanLoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        """Tensordict keys: ``observation [B, H, obs]``, ``action [B, H, act]``, ``mask [B, H]``
-        and (value loss) ``value_target [B, H, 1]``, the return-to-go of each step."""
+        """Tensordict keys: ``observation [B, H, obs]``, ``action [B, H, act]``, ``mask [B, H]``."""
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         mask: NestedKey = "mask"
-        value_target: NestedKey = "value_target"
 
     default_keys = _AcceptedKeys
 
@@ -177,6 +175,14 @@ class ValueGuideLoss(_PlanLoss):
     every level the planners guide at). Returns ``loss_value`` plus ``value_mean``,
     ``target_mean`` and ``value_correlation``.
     """
+
+    @dataclass
+    class _AcceptedKeys(_PlanLoss._AcceptedKeys):
+        """The plan keys plus ``value_target [B, H, 1]``, the return-to-go of each step."""
+
+        value_target: NestedKey = "value_target"
+
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,

@@ -21,6 +21,7 @@ from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, Stage, condition_first_state, reverse_step
 
 STATE_KEYS = ("plans", "plan_values", "last_value", "steps_since_replan")
+STATE_DTYPES = {"steps_since_replan": torch.int64}  # the others are float32
 DIAGNOSTIC_KEYS = ("replanned", "denoise_steps", "value")
 
 
@@ -128,7 +129,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def state_specs(self) -> dict[NestedKey, TensorSpec]:
         """Specs of the carried state, per env."""
         return {
-            (self.state_key, name): Unbounded(shape=shape, dtype=torch.int64 if name == "steps_since_replan" else None)
+            (self.state_key, name): Unbounded(shape=shape, dtype=STATE_DTYPES.get(name, torch.float32))
             for name, shape in self._state_shapes.items()
         }
 
@@ -190,8 +191,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             )
         if state is None:
             state = {
-                name: spec.zero().expand(n, *spec.shape).clone().to(obs.device)
-                for name, (_, spec) in zip(STATE_KEYS, self.state_specs().items())
+                name: torch.zeros(n, *shape, dtype=STATE_DTYPES.get(name, torch.float32), device=obs.device)
+                for name, shape in self._state_shapes.items()
             }
         obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).float())
         action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict)

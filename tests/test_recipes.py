@@ -137,3 +137,14 @@ def test_every_task_and_profile_composes(task, profile):
     assert cfg.profile.num_steps % cfg.profile.kappa == 0
     assert cfg.profile.num_steps == cfg.profile.horizon * cfg.profile.kappa  # kappa = K / H, as the paper sets it
     assert cfg.planners.tdp.num_candidates % cfg.planners.tdp.top_m == 0
+
+
+def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
+    cfg = config(tmp_path, "train.steps=2", "profile.states_only=true", "profile.kappa=2", "profile.num_steps=8",
+                 "evaluate.planners=[tdp]")
+    ckpt = train_recipe.train(cfg)
+    bundle = load_checkpoint(ckpt)
+    assert any(k.startswith("inverse_dynamics.") for k in bundle["models"])
+    results = evaluate_recipe.evaluate(cfg)
+    # TDP_Inv: 4 stages of 2 calls for the first plan, then 2 calls per refinement
+    assert 2 <= results["tdp"]["denoise_steps_per_decision"] < 8

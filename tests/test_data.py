@@ -1,6 +1,5 @@
 import urllib.error
 
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict

@@ -15,7 +15,6 @@ import numpy as np
 MAZES = {"umaze": "PointMaze_UMaze-v3", "medium": "PointMaze_Medium-v3", "large": "PointMaze_Large-v3"}
 # D4RL maze2d evaluation horizons
 EVAL_EPISODE_STEPS = {"umaze": 300, "medium": 600, "large": 800}
-GOAL_RADIUS = 0.45  # gymnasium-robotics counts a goal reached within 0.45
 
 
 def make_pointmaze(maze: str, reward_type: str = "dense", *, continuing: bool = True, reset_target: bool = True,

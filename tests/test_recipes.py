@@ -148,3 +148,9 @@ def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
     results = evaluate_recipe.evaluate(cfg)
     # TDP_Inv: 4 stages of 2 calls for the first plan, then 2 calls per refinement
     assert 2 <= results["tdp"]["denoise_steps_per_decision"] < 8
+
+
+def test_quick_evaluation_during_training(maze_data, tmp_path, capsys):
+    train_recipe.train(config(tmp_path, "train.steps=3", "train.eval_every=3", "train.eval_episodes=1",
+                              "evaluate.max_steps=6"))
+    assert "[train] step 3: TDP return" in capsys.readouterr().out

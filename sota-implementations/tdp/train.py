@@ -149,7 +149,7 @@ def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int)
     bundle, models, obs_norm, act_norm = load_trained(ckpt_path)
     env = make_eval_env(bundle, num_envs=1)
     planner = make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, env.action_spec)["tdp"]
-    env = make_eval_env(bundle, num_envs=1, primer_from=planner)
+    env = env.append_transform(planner.make_tensordict_primer())
     max_steps = cfg.evaluate.max_steps or bundle["eval_env_spec"].get("max_episode_steps") or 1000
     ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
     result = evaluate_planner(env, planner, cfg.train.eval_episodes, max_steps, ref)

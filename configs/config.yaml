@@ -20,7 +20,7 @@ loss:
   layout: mixed          # temporal | uniform | mixed (one model every planner can run)
   uniform_prob: 0.5
   action_weight: 10.0
-  crop_prob: 0.25
+  crop_prob: 0.0         # >0 (e.g. 0.25) trains the short plans of planners.tdp.triangular=growing
 
 train:
   steps: ${profile.train_steps}
@@ -42,6 +42,7 @@ train:
 planners:
   tdp:
     type: tdp
+    triangular: full     # full: full-length plans, pending positions at pure noise | growing: the paper's
     num_candidates: ${profile.num_candidates}
     top_m: ${profile.top_m}
     replan: value

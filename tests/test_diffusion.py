@@ -4,13 +4,15 @@ import torch
 from torchrl_tdp.diffusion import (
     DiffusionSchedule,
     GuideConfig,
+    LevelSampler,
+    check_temporal_layout,
     condition_first_state,
     denoising_path,
+    derive_kappa,
     full_schedule,
     plan_levels,
     refinement_schedule,
     reverse_step,
-    sample_training_levels,
     temporal_levels,
     triangular_schedule,
     uniform_levels,
@@ -72,7 +74,7 @@ def test_layouts_exact_values():
 
 def test_triangular_stages_end_at_i_kappa():
     H, kappa, K = 4, 2, 8
-    stages = triangular_schedule(H, kappa, K)
+    stages = triangular_schedule(H, kappa, K, mode="growing")
     assert [s.append for s in stages] == [1, 1, 1, 1]
     assert sum(len(s.steps) for s in stages) == K
     ends = [s.steps[-1][1].tolist() for s in stages]
@@ -85,10 +87,41 @@ def test_triangular_stages_end_at_i_kappa():
 
 
 def test_triangular_inverse_layout_grows_by_pairs():
-    stages = triangular_schedule(4, 4, 8, positions_per_level=2)
+    stages = triangular_schedule(4, 4, 8, positions_per_level=2, mode="growing")
     assert [s.append for s in stages] == [2, 2]
     assert sum(len(s.steps) for s in stages) == 8
     assert stages[-1].steps[-1][1].tolist() == [0, 0, 4, 4]
+
+
+def test_full_triangular_holds_pending_positions_at_pure_noise():
+    H, kappa, K = 4, 2, 8
+    (stage,) = triangular_schedule(H, kappa, K)
+    assert stage.append == H and len(stage.steps) == K
+    inputs = [lv.tolist() for lv, _ in stage.steps]
+    # every input is min(c + i * kappa, K) for c = K .. 1: the training's temporal layouts
+    assert inputs == [temporal_levels(c, H, kappa, K).tolist() for c in range(K, 0, -1)]
+    assert stage.steps[-1][1].tolist() == [0, 2, 4, 6]
+    (inv,) = triangular_schedule(4, 4, 8, positions_per_level=2)
+    assert inv.steps[0][0].tolist() == [8, 8, 8, 8] and inv.steps[4][0].tolist() == [4, 4, 8, 8]
+    assert inv.steps[-1][1].tolist() == [0, 0, 4, 4]
+
+
+@pytest.mark.parametrize("horizon,num_steps,kappa,ppl", [(20, 20, 1, 2), (8, 10, 1, 1), (7, 8, 2, 2), (4, 20, 4, 1)])
+def test_inconsistent_layouts_are_refused_with_alternatives(horizon, num_steps, kappa, ppl):
+    with pytest.raises(ValueError, match="use "):
+        check_temporal_layout(horizon, kappa, num_steps, ppl)
+    with pytest.raises(ValueError, match="use "):
+        triangular_schedule(horizon, kappa, num_steps, ppl)
+    with pytest.raises(ValueError, match="use "):
+        refinement_schedule(horizon, kappa, num_steps, ppl)
+    with pytest.raises(ValueError, match="use "):
+        LevelSampler(horizon, num_steps, kappa, "temporal", positions_per_level=ppl)
+
+
+def test_kappa_is_derived_as_k_over_groups():
+    assert derive_kappa(20, 20, 1) == 1 and derive_kappa(20, 20, 2) == 2 and derive_kappa(4, 20, 1) == 5
+    with pytest.raises(ValueError, match="num_steps"):
+        derive_kappa(8, 10, 1)
 
 
 def test_refinement_shifts_appends_and_lowers_by_kappa():
@@ -117,17 +150,56 @@ def test_denoising_path_strides_and_arrives_together():
         denoising_path(torch.tensor([1]), torch.tensor([2]))
 
 
-def test_training_levels_layouts():
+def test_level_sampler_draws_only_its_table():
     g = torch.Generator().manual_seed(0)
-    lv = sample_training_levels(256, 6, 10, 2, "temporal", generator=g)
-    assert bool((lv[:, 0] >= 1).all()) and bool((lv <= 10).all())
+    temporal = LevelSampler(6, 12, 2, "temporal")
+    lv = temporal.sample(256, generator=g)
+    assert lv.shape == (256, 6) and bool((lv <= 12).all())
     diffs = lv[:, 1:] - lv[:, :-1]
-    assert bool(((diffs == 2) | (lv[:, 1:] == 10)).all())
-    mixed = sample_training_levels(2000, 6, 10, 2, "mixed", 0.5, generator=g)
-    uniform_rows = (mixed == mixed[:, :1]).all(-1).float().mean()
-    assert 0.4 < float(uniform_rows) < 0.7
+    assert bool(((diffs == 2) | (lv[:, 1:] == 12)).all())
+    assert temporal.contains(lv) and temporal.contains(temporal_levels(0, 6, 2, 12))
+    assert not temporal.contains(uniform_levels(5, 6)) and not temporal.contains(torch.tensor([0, 1, 2, 3, 4, 5]))
+    mixed = LevelSampler(6, 12, 2, "mixed", 0.5)
+    lv = mixed.sample(2000, generator=g)
+    uniform_rows = (lv == lv[:, :1]).all(-1).float().mean()
+    assert 0.4 < float(uniform_rows) < 0.6
+    assert mixed.contains(uniform_levels(5, 6)) and mixed.contains(temporal_levels(3, 6, 2, 12))
+    # the denoiser's table drops layouts with nothing to denoise; the value guide's keeps them
+    assert not LevelSampler(6, 12, 2, "mixed", noisy_only=True).contains(uniform_levels(0, 6))
+    assert mixed.contains(uniform_levels(0, 6))
     with pytest.raises(ValueError, match="unknown layout"):
-        sample_training_levels(1, 1, 10, 1, "zigzag")
+        LevelSampler(6, 12, 2, "zigzag")
+    with pytest.raises(ValueError, match="uniform_prob"):
+        LevelSampler(6, 12, 2, "mixed", uniform_prob=2.0)
+
+
+def test_level_sampler_covers_both_pair_phases_and_refinement_steps():
+    sampler = LevelSampler(8, 8, 2, "temporal", positions_per_level=2)
+    phase0 = torch.tensor([1, 1, 3, 3, 5, 5, 7, 7])
+    phase1 = torch.tensor([0, 2, 2, 4, 4, 6, 6, 8])
+    between = torch.tensor([0, 1, 2, 3, 4, 5, 6, 7])
+    assert all(sampler.contains(row) for row in (phase0, phase1, between))
+    rows = sampler.sample(4000, generator=torch.Generator().manual_seed(0))
+    odd_first = (rows[:, 1] > rows[:, 0]).float().mean()  # a phase-1 or intermediate layout
+    assert 0.3 < float(odd_first) < 0.9
+
+
+def test_triangular_batches_tie_length_to_the_start_level():
+    H, K, kappa = 4, 8, 2
+    sampler = LevelSampler(H, K, kappa, "mixed", crop_prob=1.0)
+    assert sorted(sampler.crops) == [1, 2, 3]
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        lv = sampler.sample(16, generator=g)
+        length = lv.shape[1]
+        assert length < H
+        # the last position is the one just appended: level in (K - kappa, K]
+        assert bool((lv[:, -1] > K - kappa).all()) and bool((lv[:, -1] <= K).all())
+        assert sampler.contains(lv)
+    for stage in triangular_schedule(H, kappa, K, mode="growing")[:-1]:
+        for levels, _ in stage.steps:
+            assert sampler.contains(levels)
+    assert not LevelSampler(H, K, kappa, "mixed").contains(torch.tensor([6, 8]))
 
 
 class _Oracle(torch.nn.Module):

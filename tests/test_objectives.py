@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 
-OBS, ACT, H, K = 2, 1, 8, 10
+OBS, ACT, H, K = 2, 1, 8, 8
 
 
 def toy_segments(n: int, generator: torch.Generator) -> TensorDict:
@@ -76,13 +76,15 @@ def test_inverse_dynamics_loss_learns_the_toy():
 
 def test_mask_excludes_padded_steps():
     net = TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2))
-    loss = TemporalDiffusionLoss(net, K, OBS, ACT, crop_prob=0.0)
+    loss = TemporalDiffusionLoss(net, K, OBS, ACT)
     mask = torch.ones(2, H, dtype=torch.bool)
     mask[:, 3:] = False
-    w = loss._weights(mask)
+    levels = torch.full((2, H), 3)
+    levels[1, 2] = 0  # a clean position has nothing to learn
+    w = loss._weights(mask, levels)
     assert bool((w[:, 3:] == 0).all())
     assert bool((w[:, 0, :OBS] == 0).all()) and bool((w[:, 0, OBS:] == 10).all())
-    assert bool((w[:, 1:3] == 1).all())
+    assert bool((w[0, 1:3] == 1).all()) and bool((w[1, 1] == 1).all()) and bool((w[1, 2] == 0).all())
 
 
 def test_set_keys_renames():
@@ -126,3 +128,32 @@ def test_bad_batches_are_named():
         value(td.exclude("value_target"))
     with pytest.raises(ValueError, match="unknown layout"):
         TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT, layout="bad")
+    inconsistent = TemporalDiffusionLoss(TemporalUnet(OBS + ACT, 10, dim=8, dim_mults=(1, 2)), 10, OBS, ACT, kappa=1)
+    with pytest.raises(ValueError, match="num_steps=8"):
+        inconsistent(td)
+
+
+@pytest.mark.parametrize("layout,ppl", [("mixed", 1), ("temporal", 2)])
+def test_scalar_conditioning_refuses_layouts_it_cannot_tell_apart(layout, ppl):
+    d = OBS if ppl == 2 else OBS + ACT
+    net = TemporalUnet(d, K, dim=8, dim_mults=(1, 2), level_conditioning="scalar")
+    with pytest.raises(ValueError, match="scalar level conditioning"):
+        TemporalDiffusionLoss(net, K, OBS, ACT, layout=layout, states_only=ppl == 2)
+    value = ValueNetwork(d, K, dim=8, dim_mults=(1, 2), hidden_dim=8, level_conditioning="scalar")
+    with pytest.raises(ValueError, match="scalar level conditioning"):
+        ValueGuideLoss(value, K, OBS, ACT, layout=layout, states_only=ppl == 2)
+    TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2), level_conditioning="scalar"), K, OBS, ACT,
+                          layout="temporal")
+
+
+def test_triangular_crop_is_tied_to_the_level():
+    torch.manual_seed(0)
+    net = TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2))
+    loss = TemporalDiffusionLoss(net, K, OBS, ACT, layout="mixed", crop_prob=1.0)
+    td = toy_segments(16, torch.Generator().manual_seed(0))
+    for _ in range(5):
+        out = loss(td)
+        horizon = int(out["horizon"])
+        assert horizon < H
+        # K = H * kappa with kappa 1: a plan of length L starts at level K - L + 1
+        assert float(out["mean_level"]) == pytest.approx(K - (horizon - 1) / 2)

@@ -8,7 +8,7 @@ from torchrl.envs import Compose, DoubleToFloat, GymEnv, InitTracker, SerialEnv,
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_tdp.data import Normalizer
-from torchrl_tdp.diffusion import DiffusionSchedule
+from torchrl_tdp.diffusion import DiffusionSchedule, LevelSampler
 from torchrl_tdp.envs import PreviousReward
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.planners import DiffuserPlanner, TemporalDiffusionPlanner
@@ -18,36 +18,38 @@ HOPPER_ACTIONS = Bounded(low=-1.0, high=1.0, shape=(ACT,))
 
 
 class Recording(nn.Module):
-    """Wraps a network and records the shape of every call."""
+    """Wraps a network and records the shape and the noise levels of every call."""
 
     def __init__(self, net):
         super().__init__()
-        self.net, self.calls = net, []
+        self.net, self.calls, self.levels = net, [], []
 
     def forward(self, x, levels):
         self.calls.append(tuple(x.shape))
+        self.levels.append(levels.detach().clone())
         return self.net(x, levels)
 
 
 def _models(states_only=False, num_steps=K):
     d = OBS if states_only else OBS + ACT
     denoiser = Recording(TemporalUnet(d, num_steps, dim=8, dim_mults=(1, 2)))
-    value = ValueNetwork(d, num_steps, dim=8, dim_mults=(1, 2), hidden_dim=16)
+    value = Recording(ValueNetwork(d, num_steps, dim=8, dim_mults=(1, 2), hidden_dim=16))
     norms = (Normalizer(torch.zeros(OBS), torch.ones(OBS)), Normalizer(torch.zeros(ACT), torch.ones(ACT)))
     return denoiser, value, DiffusionSchedule(num_steps), *norms
 
 
-def make_tdp(num_steps=K, **kw):
+def make_tdp(num_steps=K, horizon=H, **kw):
     denoiser, value, sched, on, an = _models(kw.get("inverse_dynamics") is not None, num_steps)
-    kw.setdefault("kappa", 1)
     kw.setdefault("action_spec", HOPPER_ACTIONS)
     kw.setdefault("top_m", 2)
-    return TemporalDiffusionPlanner(denoiser, value, sched, on, an, horizon=H, num_candidates=M, **kw)
+    return TemporalDiffusionPlanner(denoiser, value, sched, on, an, horizon=horizon, num_candidates=M, **kw)
 
 
-def make_diffuser(**kw):
-    denoiser, value, sched, on, an = _models()
+def make_diffuser(states_only=False, **kw):
+    denoiser, value, sched, on, an = _models(states_only)
     kw.setdefault("action_spec", HOPPER_ACTIONS)
+    if states_only:
+        kw["inverse_dynamics"] = InverseDynamics(OBS, ACT, hidden_dim=8)
     return DiffuserPlanner(denoiser, value, sched, on, an, horizon=H, num_candidates=M, **kw)
 
 
@@ -86,10 +88,13 @@ def test_call_counts_diffuser_triangular_refinement():
     steps = _decide(planner, 3)
     replanned, calls, shapes = steps[0]
     assert replanned and calls == K == len(shapes)
-    # triangular planning grows the plan one position per kappa calls, 1..H
-    assert [s[1] for s in shapes] == list(range(1, H + 1))
+    # full triangular planning: K calls on full-length plans
+    assert [s[1] for s in shapes] == [H] * K
     for replanned, calls, shapes in steps[1:]:
         assert not replanned and calls == 1 and [s[1] for s in shapes] == [H]
+    # growing triangular planning grows the plan one position per kappa calls, 1..H
+    growing = _decide(make_tdp(replan="never", triangular="growing"), 2)
+    assert [s[1] for s in growing[0][2]] == list(range(1, H + 1))
     kappa2 = make_tdp(num_steps=2 * H, replan="never", kappa=2)
     assert [c for _, c, _ in _decide(kappa2, 3)] == [2 * H, 2, 2]
     diffuser = make_diffuser()
@@ -130,7 +135,73 @@ def test_tdp_inverse_dynamics_layout_and_actions():
     assert planner.final_levels.tolist() == [0, 0, 2, 2, 4, 4, 6, 6]
     steps = _decide(planner, 3)
     assert [c for _, c, _ in steps] == [K, 2, 2]
-    assert [s[1] for s in steps[0][2]] == [2, 2, 4, 4, 6, 6, 8, 8]
+    growing = make_tdp(inverse_dynamics=inv, kappa=2, replan="never", triangular="growing")
+    assert [s[1] for s in _decide(growing, 1)[0][2]] == [2, 2, 4, 4, 6, 6, 8, 8]
+    with pytest.raises(ValueError, match="kappa=2"):
+        make_tdp(inverse_dynamics=inv, kappa=1)  # K = 8 needs kappa = 2 when states come in pairs
+    assert make_tdp(inverse_dynamics=inv).kappa == 2  # derived
+
+
+GRID = [(8, 8, 1, 1), (4, 8, 2, 1), (8, 16, 2, 1), (8, 8, 2, 2), (8, 4, 1, 2), (4, 12, 6, 2), (12, 18, 3, 2)]
+
+
+@pytest.mark.parametrize("triangular", ["full", "growing"])
+@pytest.mark.parametrize("horizon,num_steps,kappa,ppl", GRID)
+def test_call_counts_over_layout_grid(horizon, num_steps, kappa, ppl, triangular):
+    """Triangular planning costs K network calls and a refinement kappa, counted by a recording network."""
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8) if ppl == 2 else None
+    planner = make_tdp(num_steps=num_steps, horizon=horizon, kappa=kappa, inverse_dynamics=inv, replan="interval",
+                       interval=3, triangular=triangular)
+    steps = _decide(planner, 5)
+    assert [len(shapes) for _, _, shapes in steps] == [num_steps, kappa, kappa, num_steps, kappa]
+    assert [calls for _, calls, _ in steps] == [num_steps, kappa, kappa, num_steps, kappa]
+    assert all(shape[1] == horizon for _, _, shapes in steps[1:3] for shape in shapes)
+
+
+def _planners_and_layouts():
+    inv = lambda: InverseDynamics(OBS, ACT, hidden_dim=8)  # noqa: E731
+    return [
+        ("tdp", lambda: make_tdp(replan="interval", interval=3), {}),
+        ("tdp_growing", lambda: make_tdp(replan="interval", interval=3, triangular="growing"), {"crop_prob": 0.25}),
+        ("tdp_kappa2", lambda: make_tdp(num_steps=2 * H, kappa=2, replan="interval", interval=3), {"num_steps": 2 * H, "kappa": 2}),
+        ("tdp_inv", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, replan="interval", interval=3), {"ppl": 2, "kappa": 2}),
+        ("tdp_inv_growing", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, replan="interval", interval=3,
+                                             triangular="growing"), {"ppl": 2, "kappa": 2, "crop_prob": 0.25}),
+        ("tdp_value_criterion", lambda: make_tdp(threshold=float("-inf")), {}),
+        ("diffuser", make_diffuser, {}),
+        ("diffuser_unguided", lambda: make_diffuser(guide=None), {}),
+        ("ddim", lambda: make_diffuser(stride=3, sampler="ddim"), {}),
+        ("warm_start", lambda: make_diffuser(warm_start_level=3), {}),
+        ("diffuser_interval", lambda: make_diffuser(replan_interval=2), {}),
+        ("diffuser_states_only", lambda: make_diffuser(states_only=True), {"ppl": 2, "kappa": 2}),
+    ]
+
+
+@pytest.mark.parametrize("name,build,training", _planners_and_layouts(), ids=[p[0] for p in _planners_and_layouts()])
+def test_every_planner_feeds_only_trained_layouts(name, build, training):
+    """Every level array a planner feeds the denoiser and the value net is one the training sampler draws."""
+    planner = build()
+    _decide(planner, 6)
+    args = (H, training.get("num_steps", K), training.get("kappa", 1), "mixed", 0.5, training.get("ppl", 1),
+            training.get("crop_prob", 0.0))
+    denoiser_support, value_support = LevelSampler(*args, noisy_only=True), LevelSampler(*args, noisy_only=False)
+    assert planner.denoiser.levels and planner.value_network.levels
+    for levels in planner.denoiser.levels:
+        assert denoiser_support.contains(levels), (name, "denoiser", levels[0].tolist())
+    for levels in planner.value_network.levels:
+        assert value_support.contains(levels), (name, "value", levels[0].tolist())
+    # the static check agrees with what the networks were fed
+    planner.check_layouts(denoiser_support, value_support)
+
+
+def test_planners_refuse_models_trained_on_other_layouts():
+    temporal_only = LevelSampler(H, K, 1, "temporal", noisy_only=True), LevelSampler(H, K, 1, "temporal")
+    with pytest.raises(ValueError, match="never produced"):
+        make_diffuser().check_layouts(*temporal_only)
+    no_crops = LevelSampler(H, K, 1, "mixed", noisy_only=True), LevelSampler(H, K, 1, "mixed")
+    with pytest.raises(ValueError, match="never produced"):
+        make_tdp(triangular="growing").check_layouts(*no_crops)
+    make_tdp().check_layouts(*temporal_only)
 
 
 def test_bad_observations_are_refused():

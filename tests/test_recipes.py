@@ -12,7 +12,10 @@ sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
+from utils import load_trained, make_eval_env, make_planners  # noqa: E402
+
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
 from torchrl_tdp.data.generate import generate_pointmaze  # noqa: E402
 
 TINY = [
@@ -129,25 +132,31 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
 
 @pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_medium", "pointmaze_large",
                                   "hopper_medium", "walker2d_medium", "halfcheetah_medium"])
-@pytest.mark.parametrize("profile", ["cpu", "paper"])
+@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv"])
 def test_every_task_and_profile_composes(task, profile):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("config", overrides=[f"task={task}", f"profile={profile}"])
     assert cfg.dataset.spec.startswith(("minari:", "d4rl:"))
-    assert cfg.profile.num_steps % cfg.profile.kappa == 0
-    assert cfg.profile.num_steps == cfg.profile.horizon * cfg.profile.kappa  # kappa = K / H, as the paper sets it
+    p = cfg.profile
+    # K = H / ppl * kappa, as the paper sets kappa = K / H (TDP_Inv: the level falls every two positions)
+    check_temporal_layout(p.horizon, p.kappa, p.num_steps, 2 if p.states_only else 1)
     assert cfg.planners.tdp.num_candidates % cfg.planners.tdp.top_m == 0
 
 
 def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
-    cfg = config(tmp_path, "train.steps=2", "profile.states_only=true", "profile.kappa=2", "profile.num_steps=8",
-                 "evaluate.planners=[tdp]")
+    cfg = config(tmp_path, "profile=cpu_inv", "train.steps=2", "evaluate.planners=[tdp,diffuser]")
+    assert (cfg.profile.horizon, cfg.profile.num_steps, cfg.profile.kappa) == (8, 8, 2)
     ckpt = train_recipe.train(cfg)
-    bundle = load_checkpoint(ckpt)
-    assert any(k.startswith("inverse_dynamics.") for k in bundle["models"])
+    bundle, models, obs_norm, act_norm = load_trained(ckpt)
+    assert "inverse_dynamics" in models
     results = evaluate_recipe.evaluate(cfg)
-    # TDP_Inv: 4 stages of 2 calls for the first plan, then 2 calls per refinement
-    assert 2 <= results["tdp"]["denoise_steps_per_decision"] < 8
+    assert results["diffuser"]["denoise_steps_per_decision"] == 8
+    planner = make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, None)["tdp"]
+    env = make_eval_env(bundle, num_envs=1, primer_from=planner, max_steps=12)
+    steps = env.rollout(12, planner, break_when_any_done=False)["planner", "denoise_steps"].reshape(-1)
+    env.close()
+    # measured in a rollout: K = 8 calls for a triangular plan, kappa = 2 per refinement (both when it replans)
+    assert int(steps[0]) == 8 and set(steps.tolist()) <= {2, 8, 10}
 
 
 def test_quick_evaluation_during_training(maze_data, tmp_path, capsys):

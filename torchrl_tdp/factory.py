@@ -13,7 +13,7 @@ from torch import nn
 from torchrl.data import TensorSpec
 
 from torchrl_tdp.data.normalizers import Normalizer
-from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig
+from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.planners import DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
 
@@ -40,6 +40,17 @@ def make_models(model_cfg: Mapping, obs_dim: int, action_dim: int) -> nn.ModuleD
     return models
 
 
+def make_level_samplers(model_cfg: Mapping, loss_cfg: Mapping) -> tuple[LevelSampler, LevelSampler]:
+    """The training layouts of the denoiser and of the value guide, as the recipes' losses draw them.
+
+    ``loss_cfg`` keys: ``layout``, ``uniform_prob``, ``crop_prob``.
+    """
+    ppl = 2 if model_cfg.get("states_only", False) else 1
+    args = (model_cfg["horizon"], model_cfg["num_steps"], model_cfg["kappa"], loss_cfg["layout"],
+            loss_cfg.get("uniform_prob", 0.5), ppl, loss_cfg.get("crop_prob", 0.0))
+    return LevelSampler(*args, noisy_only=True), LevelSampler(*args, noisy_only=False)
+
+
 def make_planner(
     planner_cfg: Mapping,
     models: nn.ModuleDict,
@@ -47,9 +58,14 @@ def make_planner(
     obs_normalizer: Normalizer,
     action_normalizer: Normalizer,
     action_spec: TensorSpec | None = None,
+    loss_cfg: Mapping | None = None,
     **overrides: Any,
 ) -> DiffusionPlannerBase:
-    """A planner of ``planner_cfg['type']`` running the trained ``models``."""
+    """A planner of ``planner_cfg['type']`` running the trained ``models``.
+
+    With ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed
+    either network a noise-level layout that training never produced.
+    """
     options = {k: v for k, v in dict(planner_cfg).items() if k not in ("type", "guide")}
     options.update(overrides)
     kind = planner_cfg.get("type", "tdp")
@@ -59,7 +75,7 @@ def make_planner(
     guide = None if guide_cfg is None else GuideConfig(**dict(guide_cfg))
     if kind == "tdp":
         options.setdefault("kappa", model_cfg["kappa"])
-    return PLANNER_TYPES[kind](
+    planner = PLANNER_TYPES[kind](
         models["denoiser"],
         models["value"],
         DiffusionSchedule(model_cfg["num_steps"]),
@@ -72,3 +88,6 @@ def make_planner(
         action_spec=action_spec,
         **options,
     )
+    if loss_cfg is not None:
+        planner.check_layouts(*make_level_samplers(model_cfg, loss_cfg))
+    return planner

@@ -57,11 +57,12 @@ def make_dataset(cfg: DictConfig, data: OfflineData) -> SegmentDataset:
 
 def make_losses(cfg: DictConfig, models: nn.ModuleDict, obs_dim: int, action_dim: int) -> nn.ModuleDict:
     prof, loss = cfg.profile, cfg.loss
-    common = dict(kappa=prof.kappa, layout=loss.layout, uniform_prob=loss.uniform_prob, states_only=prof.states_only)
+    common = dict(kappa=prof.kappa, layout=loss.layout, uniform_prob=loss.uniform_prob, crop_prob=loss.crop_prob,
+                  states_only=prof.states_only)
     losses = nn.ModuleDict({
         "diffusion": TemporalDiffusionLoss(
             models["denoiser"], prof.num_steps, obs_dim, action_dim, prediction=prof.prediction,
-            action_weight=loss.action_weight, crop_prob=loss.crop_prob, **common,
+            action_weight=loss.action_weight, **common,
         ),
         "value": ValueGuideLoss(models["value"], prof.num_steps, obs_dim, action_dim, **common),
     })
@@ -131,6 +132,7 @@ def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, ac
         raise KeyError(f"unknown planners {unknown}: configured ones are {sorted(cfg.planners)}")
     return {
         name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
+                           loss_cfg=bundle["config"]["loss"],
                            **({"reward_scale": cfg.dataset.reward_scale} if cfg.planners[name].type == "tdp" else {}))
         for name in names
     }

@@ -170,6 +170,10 @@ class TemporalUnet(nn.Module):
             ]))
         self.final = nn.Sequential(Conv1dBlock(dim, dim, kernel_size), nn.Conv1d(dim, transition_dim, 1))
 
+    @property
+    def level_conditioning(self) -> str:
+        return self.encoder.level_embedding.conditioning
+
     def forward(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
         length = x.shape[1]
         h, levels_p, _ = self.encoder.pad(x, levels)
@@ -207,6 +211,10 @@ class ValueNetwork(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(bottom // 2 + dim, hidden_dim), nn.Mish(), nn.Linear(hidden_dim, 1)
         )
+
+    @property
+    def level_conditioning(self) -> str:
+        return self.encoder.level_embedding.conditioning
 
     def forward(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
         h, levels_p, valid = self.encoder.pad(x, levels)

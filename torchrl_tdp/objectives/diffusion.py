@@ -9,7 +9,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_tdp.diffusion import DiffusionSchedule, sample_training_levels
+from torchrl_tdp.diffusion import LAYOUTS, DiffusionSchedule, LevelSampler, derive_kappa
 from torchrl_tdp.objectives.common import get_checked, segment_mask
 
 PREDICTIONS = ("epsilon", "x0")
@@ -17,7 +17,8 @@ PREDICTIONS = ("epsilon", "x0")
 
 class _PlanLoss(LossModule):
     """Shared parts of the plan losses: reading ``[B, H]`` segments into ``x [B, H, D]`` and
-    noising them with a training layout (first state kept clean)."""
+    noising them with a layout drawn from the training :class:`LevelSampler` (first state kept
+    clean)."""
 
     @dataclass
     class _AcceptedKeys:
@@ -28,15 +29,18 @@ class _PlanLoss(LossModule):
         mask: NestedKey = "mask"
 
     default_keys = _AcceptedKeys
+    noisy_only = True  # drop layouts with nothing to denoise
 
     def __init__(
         self,
+        network: nn.Module,
         schedule: DiffusionSchedule | int,
         obs_dim: int,
         action_dim: int,
-        kappa: int,
+        kappa: int | None,
         layout: str,
         uniform_prob: float,
+        crop_prob: float,
         states_only: bool,
         positions_per_level: int | None,
     ):
@@ -48,13 +52,35 @@ class _PlanLoss(LossModule):
         self.kappa = kappa
         self.layout = layout
         self.uniform_prob = uniform_prob
+        self.crop_prob = crop_prob
         self.positions_per_level = positions_per_level or (2 if states_only else 1)
-        # validates the layout name now rather than at the first batch
-        sample_training_levels(1, 1, self.schedule.num_steps, kappa, layout, uniform_prob)
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown layout {layout!r}: expected one of {LAYOUTS}")
+        if getattr(network, "level_conditioning", "position") == "scalar" and (
+            layout == "mixed" or self.positions_per_level != 1
+        ):
+            raise ValueError(
+                "scalar level conditioning sees only the first position's level, which cannot tell "
+                f"{'uniform from temporal layouts' if layout == 'mixed' else 'the pair phases of TDP_Inv apart'}: "
+                "use level_conditioning='position', or layout='temporal' / 'uniform' with positions_per_level=1"
+            )
+        self._samplers: dict[int, LevelSampler] = {}
 
     @property
     def transition_dim(self) -> int:
         return self.obs_dim + (0 if self.states_only else self.action_dim)
+
+    def level_sampler(self, horizon: int) -> LevelSampler:
+        """The training layouts for segments of ``horizon`` steps (built once per horizon)."""
+        if horizon not in self._samplers:
+            kappa = self.kappa
+            if kappa is None:
+                kappa = 1 if self.layout == "uniform" else derive_kappa(horizon, self.schedule.num_steps, self.positions_per_level)
+            self._samplers[horizon] = LevelSampler(
+                horizon, self.schedule.num_steps, kappa, self.layout, self.uniform_prob, self.positions_per_level,
+                self.crop_prob, noisy_only=self.noisy_only,
+            )
+        return self._samplers[horizon]
 
     def _read_plan(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """Clean plans ``x0 [B, H, D]`` and the validity mask ``[B, H]``."""
@@ -68,34 +94,39 @@ class _PlanLoss(LossModule):
             parts.append(act)
         return torch.cat(parts, dim=-1), segment_mask(tensordict, keys.mask, obs.shape[:2])
 
-    def _noised(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(x_noisy, levels, noise)`` with the first state overwritten by the clean one."""
-        batch, horizon = x0.shape[:2]
-        levels = sample_training_levels(
-            batch, horizon, self.schedule.num_steps, self.kappa, self.layout, self.uniform_prob,
-            self.positions_per_level,
-        ).to(x0.device)
+    def _noised(
+        self, x0: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(x_noisy, levels, noise, x0, mask)`` with the first state overwritten by the clean one;
+        a triangular batch is cut to its length ``T <= H`` first."""
+        levels = self.level_sampler(x0.shape[1]).sample(x0.shape[0]).to(x0.device)
+        x0, mask = x0[:, : levels.shape[1]], mask[:, : levels.shape[1]]
         noise = torch.randn_like(x0)
         x_noisy = self.schedule.q_sample(x0, levels, noise)
         x_noisy[:, 0, : self.obs_dim] = x0[:, 0, : self.obs_dim]
-        return x_noisy, levels, noise
+        return x_noisy, levels, noise, x0, mask
 
 
 class TemporalDiffusionLoss(_PlanLoss):
     """Denoising loss of the temporal diffusion model (paper eq. 3).
 
-    Each sample draws ``k ~ U{1..K}``; position ``i`` is noised at ``min(k + i*kappa, K)``
-    (``layout="temporal"``), at ``k`` (``"uniform"``, Diffuser) or either (``"mixed"``). The first
-    state is always clean (it is the conditioning). The network predicts the noise
+    Each sample draws a layout from the :class:`~torchrl_tdp.diffusion.LevelSampler` of
+    ``layout``: ``"temporal"`` (position ``i`` at ``min(c + (i // ppl) * kappa, K)``, and for
+    TDP_Inv both pair phases and the refinement's intermediate layouts), ``"uniform"``
+    (Diffuser) or ``"mixed"`` (either, so one model serves every planner). The first state is
+    always clean (it is the conditioning). The network predicts the noise
     (``prediction="epsilon"``) or the clean plan (``"x0"``); the squared error is weighted by
-    ``action_weight`` on the first action, by zero on the clean first state and on padded steps.
-    With probability ``crop_prob`` a batch is cut to a random length ``1..H``, so the model also
-    learns the short plans of triangular initial planning.
+    ``action_weight`` on the first action, by zero on the clean first state, on positions at
+    level 0 and on padded steps. ``crop_prob`` is the share of batches cut to the short plans of
+    growing triangular planning (``TemporalDiffusionPlanner(triangular="growing")``); the default
+    full-length triangular planning needs none.
 
     Args:
         denoiser: network ``(x [B, T, D], levels [B, T]) -> [B, T, D]``.
         schedule: a :class:`DiffusionSchedule` or its number of steps ``K``.
         obs_dim, action_dim: sizes of ``observation`` and ``action``.
+        kappa: level step between position groups; ``None`` derives ``K / (H / ppl)`` from the
+            batch's horizon ``H``. ``(H, K, kappa, ppl)`` must be consistent for temporal layouts.
 
     Returns a tensordict with ``loss_diffusion`` and diagnostics ``first_step_error``,
     ``mean_level``, ``horizon``; ``first_step_error`` is the error on what a planner acts
@@ -109,22 +140,23 @@ class TemporalDiffusionLoss(_PlanLoss):
         obs_dim: int,
         action_dim: int,
         *,
-        kappa: int = 1,
+        kappa: int | None = None,
         layout: str = "mixed",
         uniform_prob: float = 0.5,
         prediction: str = "epsilon",
         action_weight: float = 10.0,
-        crop_prob: float = 0.25,
+        crop_prob: float = 0.0,
         states_only: bool = False,
         positions_per_level: int | None = None,
     ):
-        super().__init__(schedule, obs_dim, action_dim, kappa, layout, uniform_prob, states_only, positions_per_level)
+        super().__init__(
+            denoiser, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only, positions_per_level
+        )
         if prediction not in PREDICTIONS:
             raise ValueError(f"unknown prediction {prediction!r}: expected one of {PREDICTIONS}")
         self.denoiser = denoiser
         self.prediction = prediction
         self.action_weight = action_weight
-        self.crop_prob = crop_prob
 
     @property
     def in_keys(self):
@@ -133,9 +165,9 @@ class TemporalDiffusionLoss(_PlanLoss):
 
     out_keys = ["loss_diffusion", "first_step_error", "mean_level", "horizon"]
 
-    def _weights(self, mask: torch.Tensor) -> torch.Tensor:
-        """Per-element loss weights ``[B, H, D]``."""
-        weights = mask.unsqueeze(-1).float().expand(*mask.shape, self.transition_dim).clone()
+    def _weights(self, mask: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
+        """Per-element loss weights ``[B, T, D]``: valid, noised positions; first state excluded."""
+        weights = (mask & (levels > 0)).unsqueeze(-1).float().expand(*mask.shape, self.transition_dim).clone()
         weights[:, 0, : self.obs_dim] = 0.0
         if not self.states_only:
             weights[:, 0, self.obs_dim :] *= self.action_weight
@@ -143,14 +175,11 @@ class TemporalDiffusionLoss(_PlanLoss):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         x0, mask = self._read_plan(tensordict)
+        x_noisy, levels, noise, x0, mask = self._noised(x0, mask)
         horizon = x0.shape[1]
-        if horizon > 1 and self.crop_prob > 0 and float(torch.rand(())) < self.crop_prob:
-            horizon = int(torch.randint(1, horizon + 1, ()))
-            x0, mask = x0[:, :horizon], mask[:, :horizon]
-        x_noisy, levels, noise = self._noised(x0)
         pred = self.denoiser(x_noisy, levels)
         target = noise if self.prediction == "epsilon" else x0
-        weights = self._weights(mask)
+        weights = self._weights(mask, levels)
         sq_err = (pred - target) ** 2
         loss = (sq_err * weights).sum() / weights.sum().clamp(min=1.0)
         first_step = sq_err[:, 0, self.obs_dim :].mean() if not self.states_only else sq_err[:, min(1, horizon - 1)].mean()
@@ -171,10 +200,14 @@ class ValueGuideLoss(_PlanLoss):
     ``value_target`` is the per-step discounted return-to-go ``[B, H(, 1)]``; a segment's
     target is its value at the first step.
 
-    Plans are noised with the same layouts as the diffusion model sees (so ``J`` is accurate at
-    every level the planners guide at). Returns ``loss_value`` plus ``value_mean``,
-    ``target_mean`` and ``value_correlation``.
+    Plans are noised with the layouts the diffusion model sees (same ``layout``, ``kappa`` and
+    ``crop_prob``, so ``J`` is trained on every input the planners guide with), plus the clean
+    finished-plan layouts (start level 0) on which planners rank candidates and TDP's value
+    criterion compares plans. Returns ``loss_value`` plus ``value_mean``, ``target_mean`` and
+    ``value_correlation``.
     """
+
+    noisy_only = False
 
     @dataclass
     class _AcceptedKeys(_PlanLoss._AcceptedKeys):
@@ -191,13 +224,17 @@ class ValueGuideLoss(_PlanLoss):
         obs_dim: int,
         action_dim: int,
         *,
-        kappa: int = 1,
+        kappa: int | None = None,
         layout: str = "mixed",
         uniform_prob: float = 0.5,
+        crop_prob: float = 0.0,
         states_only: bool = False,
         positions_per_level: int | None = None,
     ):
-        super().__init__(schedule, obs_dim, action_dim, kappa, layout, uniform_prob, states_only, positions_per_level)
+        super().__init__(
+            value_network, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only,
+            positions_per_level,
+        )
         self.value_network = value_network
 
     @property
@@ -208,14 +245,14 @@ class ValueGuideLoss(_PlanLoss):
     out_keys = ["loss_value", "value_mean", "target_mean", "value_correlation"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        x0, _ = self._read_plan(tensordict)
+        x0, mask = self._read_plan(tensordict)
         target = get_checked(tensordict, self.tensor_keys.value_target, name="value_target")
         if target.shape[:2] != x0.shape[:2] or target[0, 0].numel() != 1:
             raise ValueError(
                 f"value_target must be the per-step return-to-go [B, H] or [B, H, 1], got {tuple(target.shape)}"
             )
         target = target[:, 0].reshape(-1, 1)
-        x_noisy, levels, _ = self._noised(x0)
+        x_noisy, levels, _, x0, _ = self._noised(x0, mask)
         value = self.value_network(x_noisy, levels)
         loss = ((value - target) ** 2).mean()
         stacked = torch.stack([value.detach().flatten(), target.flatten()])

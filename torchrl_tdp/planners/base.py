@@ -218,12 +218,12 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def _noise(self, *shape: int, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(*shape, dtype=like.dtype, device=like.device)
 
-    def _run_stages(self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _run_stages(
+        self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Walk ``stages`` on candidate plans ``x [N * M, T, D]`` conditioned on ``obs [N, obs]``.
 
-        Returns the plans and their values ``[N * M]``: ``J`` from the last guidance step, as
-        Diffuser ranks its samples (no extra value call), or ``J`` of the final plans at
-        ``self.final_levels`` when sampling is unguided.
+        Returns the plans and ``J`` from the last guidance step ``[N * M]`` (``None`` unguided).
         """
         state = obs.repeat_interleave(x.shape[0] // obs.shape[0], dim=0)
         values = None
@@ -242,9 +242,40 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
                     clip_denoised=self.clip_denoised,
                 )
-        if values is None:
-            values = self._values(x, self.final_levels)
         return x, values
+
+    # -- training support -----------------------------------------------------------------
+    def _stages(self) -> list[list[Stage]]:
+        """Every stage list the planner can walk (each a denoising from its start)."""
+        raise NotImplementedError
+
+    def _ranks_by_final_value(self) -> bool:
+        """Whether candidates are ranked by ``J`` of the finished plans at ``final_levels``."""
+        return self.guide is None
+
+    def visited_layouts(self) -> dict[str, list[torch.Tensor]]:
+        """The level layouts the planner feeds its networks: ``{"denoiser": [...], "value": [...]}``."""
+        inputs = [levels for stages in self._stages() for stage in stages for levels, _ in stage.steps]
+        value = list(inputs) if self.guide is not None else []
+        if self.value_network is not None and self._ranks_by_final_value():
+            value.append(self.final_levels.cpu())
+        return {"denoiser": inputs, "value": value}
+
+    def check_layouts(self, denoiser_layouts, value_layouts) -> None:
+        """Refuse to plan with layouts the networks never saw in training.
+
+        ``denoiser_layouts`` / ``value_layouts``: the training
+        :class:`~torchrl_tdp.diffusion.LevelSampler` of each network (or anything with a
+        ``contains(levels) -> bool``).
+        """
+        for name, sampler in (("denoiser", denoiser_layouts), ("value", value_layouts)):
+            for levels in self.visited_layouts()[name]:
+                if not sampler.contains(levels):
+                    raise ValueError(
+                        f"{type(self).__name__} would feed the {name} the noise levels {levels.tolist()}, a layout "
+                        f"its training (layout={sampler.layout!r}) never produced: train with layout='mixed' to run "
+                        "Diffuser-style and TDP planners on one model, or pick a planner that matches"
+                    )
 
     def _values(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
         """``J`` of plans ``x [B, T, D]`` at ``levels [T]`` -> ``[B]`` (zeros without a value net)."""

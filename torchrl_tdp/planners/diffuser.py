@@ -15,6 +15,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
     - ``stride=s, sampler="ddim"``: DDIM with ``ceil(K / s)`` calls;
     - ``warm_start_level=w``: after the first plan of an episode, the previous plan shifted by
       one step is re-noised to level ``w`` and denoised from there (``w`` calls);
+    - candidates are ranked by ``J`` of the last guidance step, as Diffuser does (by ``J`` of
+      the finished plans when unguided);
     - ``replan_interval=n``: plan every ``n`` steps and follow the plan in between (open loop
       on the plan's actions; with inverse dynamics, ``I(s_obs, s_plan_next)``).
 
@@ -23,6 +25,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
 
     def __init__(self, *args, stride: int = 1, replan_interval: int = 1, warm_start_level: int | None = None, **kwargs):
         super().__init__(*args, top_m=1, **kwargs)
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
         if replan_interval < 1:
             raise ValueError(f"replan_interval must be >= 1, got {replan_interval}")
         if warm_start_level is not None and not 1 <= warm_start_level <= self.num_steps:
@@ -52,8 +56,14 @@ class DiffuserPlanner(DiffusionPlannerBase):
             x0 = start.repeat_interleave(m, dim=0)
             levels = torch.full(x0.shape[:-1], self.warm_start_level, dtype=torch.long, device=x0.device)
             x, stage = self.schedule.q_sample(x0, levels, torch.randn_like(x0)), self.warm
-        plans, values = self._select(*self._run_stages(x, [stage], obs), n)
+        x, values = self._run_stages(x, [stage], obs)
+        if values is None:
+            values = self._values(x, self.final_levels)
+        plans, values = self._select(x, values, n)
         return plans[:, 0], values[:, 0], len(stage.steps)
+
+    def _stages(self):
+        return [[self.scratch]] + ([[self.warm]] if self.warm is not None else [])
 
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]

@@ -4,9 +4,13 @@
 
 For each planner: the median wall time of a decision over ``--repeats`` (after warm-up), on a
 batch of ``--envs`` observations, and decisions/s. Also one guided denoising step on the same
-batch (the unit TDP's refinement is compared with), TDP's triangular initial plan, and TDP's
-mean decision *including its replans* measured in real rollouts of the checkpoint's evaluation
-env (random observations would not replan as a real episode does).
+batch (the unit TDP's refinement is compared with), the value call on the finished plans that
+TDP ranks and compares plans with, TDP's triangular initial plan (full-length and growing), and
+TDP's mean decision *including its replans* measured in real rollouts of the checkpoint's
+evaluation env (random observations would not replan as a real episode does). A states-only
+checkpoint (``profile=cpu_inv``) times TDP_Inv. When the model's K is not Diffuser's published 20,
+``diffuser_k20`` times Diffuser on a uniform-layout K = 20 model of the same sizes (untrained
+weights: the time of a call does not depend on them).
 Prints a markdown table and writes JSON (``--out``).
 """
 from __future__ import annotations
@@ -28,7 +32,7 @@ from utils import load_trained, make_eval_env  # noqa: E402
 
 from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_step  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
-from torchrl_tdp.factory import make_planner  # noqa: E402
+from torchrl_tdp.factory import make_models, make_planner  # noqa: E402
 
 PLANNERS = {
     "tdp": {"type": "tdp", "replan": "value"},
@@ -104,15 +108,20 @@ def main(argv=None) -> dict:
     tdp = planners["tdp"]
     x = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim)
     state = torch.randn(n * m, tdp.obs_dim)
-    levels = tdp.final_levels.clone()
-    levels[-1] = model_cfg["num_steps"]
+    levels, next_levels = tdp.refinement.steps[0]
     step = lambda: reverse_step(  # noqa: E731
-        models["denoiser"], tdp.schedule, x, levels, tdp.final_levels, value_fn=models["value"],
+        models["denoiser"], tdp.schedule, x, levels, next_levels, value_fn=models["value"],
         guide=GuideConfig(**guide), condition=lambda z: condition_first_state(z, state))
     results["guided_step"] = median_time(step, args.repeats)
 
+    plans = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim)
+    results["value_call"] = median_time(lambda: tdp._values(plans, tdp.final_levels), args.repeats)
+
     init_td = observations(tdp, n, True)
     results["tdp_triangular"] = median_time(lambda: tdp(init_td.clone()), args.repeats)
+    growing = make_planner({**PLANNERS["tdp"], **common, "top_m": cfg["profile"]["top_m"], "triangular": "growing"},
+                           models, model_cfg, obs_norm, act_norm)
+    results["tdp_triangular_growing"] = median_time(lambda: growing(init_td.clone()), args.repeats)
     carried = tdp(init_td.clone())["next"].select("planner")
     never = make_planner({**PLANNERS["tdp"], **common, "top_m": cfg["profile"]["top_m"], "replan": "never"},
                          models, model_cfg, obs_norm, act_norm)
@@ -123,6 +132,12 @@ def main(argv=None) -> dict:
         first = planner(observations(planner, n, True))["next"].select("planner")
         td = observations(planner, n, False, first)
         results[name] = median_time(lambda: planner(td.clone()), args.repeats)
+    if model_cfg["num_steps"] != 20:
+        k20 = {**model_cfg, "num_steps": 20}
+        diffuser_k20 = make_planner({**PLANNERS["diffuser"], **common}, make_models(k20, tdp.obs_dim, tdp.action_dim).eval(),
+                                    k20, obs_norm, act_norm)
+        td = observations(diffuser_k20, n, False, diffuser_k20(observations(diffuser_k20, n, True))["next"].select("planner"))
+        results["diffuser_k20"] = median_time(lambda: diffuser_k20(td.clone()), args.repeats)
     results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
 
     # TDP's average decision including replans, from real rollouts of the evaluation env
@@ -140,16 +155,22 @@ def main(argv=None) -> dict:
     table += [f"| {r[0]} | {r[1]:.4f} | {r[2]:.2f} | {r[3]:.1f}x |" for r in rows]
     summary = {
         "refinement_over_guided_step": results["tdp_refinement"] / results["guided_step"],
+        "value_call_over_refinement": results["value_call"] / results["tdp_refinement"],
+        "growing_over_full_triangular": results["tdp_triangular_growing"] / results["tdp_triangular"],
         "diffuser_over_tdp_average": results["diffuser"] / results["tdp_average"],
         "tdp_replan_interval": replan_interval,
         "tdp_rollout_denoise_steps_per_decision": rollout["denoise_steps_per_decision"],
         "tdp_rollout_decisions_per_s": rollout["decisions_per_s"],
     }
+    if "diffuser_k20" in results:
+        summary["diffuser_k20_over_tdp_average"] = results["diffuser_k20"] / results["tdp_average"]
     text = "\n".join(table) + "\n\n" + "\n".join(f"- {k}: {v:.3f}" for k, v in summary.items())
-    print(f"checkpoint {args.checkpoint}, K={model_cfg['num_steps']}, H={model_cfg['horizon']}, "
+    print(f"checkpoint {args.checkpoint}, {'TDP_Inv (states only), ' if tdp.states_only else ''}"
+          f"K={model_cfg['num_steps']}, H={model_cfg['horizon']}, kappa={tdp.kappa}, "
           f"M={m}, envs={n}, threads={args.threads}, repeats={args.repeats}")
     print(text)
     out = {"checkpoint": str(args.checkpoint), "num_steps": model_cfg["num_steps"], "horizon": model_cfg["horizon"],
+           "kappa": tdp.kappa, "states_only": tdp.states_only,
            "candidates": m, "envs": n, "threads": args.threads, "repeats": args.repeats, "threshold": threshold,
            "latency_s": results, "summary": summary}
     args.out.parent.mkdir(parents=True, exist_ok=True)

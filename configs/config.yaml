@@ -50,6 +50,16 @@ planners:
     interval: 10
     gamma: ${dataset.discount}
     guide: ${guide}
+  unguided:              # the control: TDP on the same model without value guidance
+    type: tdp
+    triangular: ${planners.tdp.triangular}
+    num_candidates: ${profile.num_candidates}
+    top_m: ${profile.top_m}
+    replan: ${planners.tdp.replan}
+    threshold: ${planners.tdp.threshold}
+    interval: ${planners.tdp.interval}
+    gamma: ${dataset.discount}
+    guide: null
   diffuser:
     type: diffuser
     num_candidates: ${profile.num_candidates}

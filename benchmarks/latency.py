@@ -28,11 +28,12 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
-from utils import load_trained, make_eval_env  # noqa: E402
+from utils import make_eval_env  # noqa: E402
 
 from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_step  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models, make_planner  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
 
 PLANNERS = {
     "tdp": {"type": "tdp", "replan": "value"},

@@ -9,7 +9,6 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_tdp.data import Normalizer
 from torchrl_tdp.diffusion import DiffusionSchedule, LevelSampler
-from torchrl_tdp.envs import PreviousReward
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.planners import DiffuserPlanner, TemporalDiffusionPlanner
 
@@ -56,7 +55,7 @@ def make_diffuser(states_only=False, **kw):
 def hopper(planner, n_envs=None):
     def single():
         return TransformedEnv(
-            GymEnv("Hopper-v5"), Compose(DoubleToFloat(), InitTracker(), PreviousReward(), StepCounter())
+            GymEnv("Hopper-v5"), Compose(DoubleToFloat(), InitTracker(), StepCounter())
         )
 
     env = SerialEnv(n_envs, single) if n_envs else single()

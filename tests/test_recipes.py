@@ -12,10 +12,11 @@ sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
-from utils import load_trained, make_eval_env, make_planners  # noqa: E402
+from utils import make_eval_env, make_planners  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.data.generate import generate_pointmaze  # noqa: E402
 
 TINY = [

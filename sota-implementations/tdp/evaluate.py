@@ -18,9 +18,10 @@ from omegaconf import DictConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from utils import load_trained, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
+from utils import make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
 
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
 COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("return_mean", "return", ".1f"),

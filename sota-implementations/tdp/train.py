@@ -20,7 +20,6 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
-    load_trained,
     make_dataset,
     make_ema,
     make_eval_env,
@@ -36,6 +35,7 @@ from utils import (  # noqa: E402
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
 
 
 def _normalizer_state(norm) -> dict:

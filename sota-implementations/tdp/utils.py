@@ -14,11 +14,11 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.record.loggers import Logger, get_logger
 
-from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint
-from torchrl_tdp.data import Normalizer, SegmentDataset, load_offline_data
+from torchrl_tdp.checkpoint import check_dimensions
+from torchrl_tdp.data import SegmentDataset, load_offline_data
 from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.envs import env_from_spec, make_env
-from torchrl_tdp.factory import make_models, make_planner
+from torchrl_tdp.factory import make_planner
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 
 MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
@@ -93,24 +93,6 @@ def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger
     logger = get_logger(backend, logger_name=str(Path(cfg.logger.dir) / backend), experiment_name=name,
                         state_dict=state, **kwargs)
     return logger
-
-
-def normalizers_from_bundle(bundle: dict) -> tuple[Normalizer, Normalizer]:
-    norms = bundle["normalizers"]
-    return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
-
-
-def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.ModuleDict, Normalizer, Normalizer]:
-    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers."""
-    bundle = load_checkpoint(path)
-    models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
-    weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
-    try:
-        models.load_state_dict(weights)
-    except RuntimeError as err:
-        raise ValueError(f"checkpoint {path} does not match its own model config: {err}") from err
-    models.eval()
-    return (bundle, models, *normalizers_from_bundle(bundle))
 
 
 def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int | None = None):

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
@@ -66,6 +66,50 @@ class SegmentSampler(Sampler):
         pass
 
 
+def flat_steps(data) -> TensorDictBase:
+    """Flat step data ``[N]`` in one layout: ``observation``, ``action`` (float32), ``episode``
+    and ``("next", "reward" | "terminated")``.
+
+    ``data``: an :class:`~torchrl_tdp.data.OfflineData`, one of TorchRL's offline datasets (a
+    replay buffer such as ``MinariExperienceReplay`` or ``D4RLExperienceReplay``, read whole),
+    or a TensorDict in their layout (float64 entries, ``[N, 1]`` rewards and flags, and no
+    ``episode`` entry as D4RL's: episodes are then cut where ``("next", "done")`` is set).
+    """
+    if hasattr(data, "transitions"):
+        data = data.transitions
+    elif isinstance(data, ReplayBuffer):
+        data = data[:]
+    if not isinstance(data, TensorDictBase):
+        raise TypeError(f"expected OfflineData, a TorchRL replay buffer or a TensorDict, got {type(data).__name__}")
+    data = data.reshape(-1)
+    keys = data.keys(include_nested=True)
+    missing = [k for k in ("observation", "action", ("next", "reward")) if k not in keys]
+    if missing:
+        raise KeyError(f"offline data lacks {missing} (keys: {sorted(map(str, data.keys(True, True)))})")
+    flags = {k: data.get(("next", k)).reshape(-1).bool() for k in ("done", "terminated", "truncated") if ("next", k) in keys}
+    if "terminated" not in flags and "done" not in flags:
+        raise KeyError("offline data needs ('next', 'terminated') or ('next', 'done') to find episode ends")
+    done = flags.get("done", flags.get("terminated", None))
+    if "truncated" in flags and "done" not in flags:
+        done = flags["terminated"] | flags["truncated"]
+    if "episode" in keys:
+        episode = data.get("episode").reshape(-1).long()
+    else:
+        episode = torch.cat([done.new_zeros(1, dtype=torch.long), done[:-1].long().cumsum(0)])
+    return TensorDict(
+        {
+            "observation": data.get("observation").float(),
+            "action": data.get("action").float(),
+            "episode": episode,
+            "next": {
+                "reward": data.get(("next", "reward")).reshape(-1, 1).float(),
+                "terminated": flags.get("terminated", done).reshape(-1, 1),
+            },
+        },
+        batch_size=data.batch_size,
+    )
+
+
 def discounted_returns(
     reward: torch.Tensor,
     episode: torch.Tensor,
@@ -113,11 +157,13 @@ def make_segment_buffer(
 class SegmentDataset:
     """An offline dataset ready for training: normalizers, value targets and a segment buffer.
 
-    The buffer stores normalized ``observation`` and ``action``, the per-step return-to-go
-    ``value_target [N, 1]`` (rewards times ``reward_scale``, discounted by ``discount``, plus
-    ``termination_penalty`` on terminal steps), ``episode`` and ``step``; it samples
-    ``[batch_size, horizon]`` segments with a ``mask``. TDP_Inv reads the same segments and
-    ignores ``action`` in its diffusion loss (``states_only=True``).
+    ``data`` is anything :func:`flat_steps` reads (our loaders' :class:`OfflineData`, TorchRL's
+    ``MinariExperienceReplay`` / ``D4RLExperienceReplay`` or their TensorDicts). The buffer stores
+    normalized ``observation`` and ``action``, the per-step return-to-go ``value_target [N, 1]``
+    (rewards times ``reward_scale``, discounted by ``discount``, plus ``termination_penalty`` on
+    terminal steps) and ``episode``; it samples ``[batch_size, horizon]`` segments with a
+    ``mask``. TDP_Inv reads the same segments and ignores ``action`` in its diffusion loss
+    (``states_only=True``).
     """
 
     def __init__(
@@ -132,7 +178,7 @@ class SegmentDataset:
         reward_scale: float = 1.0,
         generator: torch.Generator | None = None,
     ):
-        t = data.transitions
+        t = flat_steps(data)
         self.data = data
         self.horizon = horizon
         self.discount = discount
@@ -148,7 +194,6 @@ class SegmentDataset:
                 "action": self.action_normalizer.normalize(t["action"]),
                 "value_target": values.unsqueeze(-1),
                 "episode": t["episode"],
-                "step": t["step"],
             },
             batch_size=t.batch_size,
         )

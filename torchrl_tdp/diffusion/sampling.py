@@ -28,10 +28,14 @@ class GuideConfig:
 
 
 def value_and_grad(value_fn: Network, x: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``J(x, levels)`` as ``[B]`` and its gradient with respect to ``x`` (``[B, T, D]``)."""
-    with torch.enable_grad():
-        x = x.detach().requires_grad_(True)
-        values = value_fn(x, levels).reshape(x.shape[0])
+    """``J(x, levels)`` as ``[B]`` and its gradient with respect to ``x`` (``[B, T, D]``).
+
+    Works inside ``torch.no_grad()`` and ``torch.inference_mode()`` (as TorchRL's evaluation
+    hooks call policies): gradients are computed on fresh copies of the inputs.
+    """
+    with torch.inference_mode(False), torch.enable_grad():
+        x = x.clone().requires_grad_(True)
+        values = value_fn(x, levels.clone()).reshape(x.shape[0])
         (grad,) = torch.autograd.grad(values.sum(), x)
     return values.detach(), grad
 

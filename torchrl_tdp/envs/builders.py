@@ -17,7 +17,6 @@ from torchrl.envs import (
     TransformedEnv,
 )
 
-from torchrl_tdp.envs.transforms import PreviousReward
 
 
 def _register_robotics() -> None:
@@ -31,7 +30,7 @@ def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
                   observation_keys: tuple[str, ...] = ("observation", "desired_goal")) -> TransformedEnv:
     """``GymEnv(env_id, **env_kwargs)`` with float32 data, dict observations concatenated (in
     ``observation_keys`` order, as the dataset loader does) into ``observation``, ``is_init``,
-    ``previous_reward``, ``step_count`` and ``episode_reward``."""
+    ``step_count`` and ``episode_reward``."""
     if env_id.startswith("PointMaze") or env_id.startswith("FrankaKitchen"):
         _register_robotics()
     env = GymEnv(env_id, **(env_kwargs or {}))
@@ -39,7 +38,7 @@ def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
     obs_keys = [k for k in observation_keys if k in env.observation_spec.keys()]
     if "observation" in env.observation_spec.keys() and len(obs_keys) > 1:
         transforms.append(CatTensors(obs_keys, out_key="observation", del_keys=True, sort=False))
-    transforms += [InitTracker(), PreviousReward(), StepCounter(), RewardSum()]
+    transforms += [InitTracker(), StepCounter(), RewardSum()]
     return TransformedEnv(env, Compose(*transforms))
 
 
@@ -54,7 +53,8 @@ def make_env(
 ) -> EnvBase:
     """One env, or ``num_envs`` in a ``SerialEnv``/``ParallelEnv`` (one batch planned together).
 
-    ``primer_from``: a planner whose state primer is appended to the env.
+    ``primer_from``: a planner whose primers (its state; ``previous_reward`` for TDP's value
+    criterion) are appended to the env.
     """
     factory: Callable[[], EnvBase] = lambda: make_base_env(env_id, env_kwargs, observation_keys)  # noqa: E731
     env = factory() if num_envs == 1 else (ParallelEnv if parallel else SerialEnv)(num_envs, factory)

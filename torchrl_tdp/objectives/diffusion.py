@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
@@ -13,6 +14,7 @@ from torchrl_tdp.diffusion import LAYOUTS, DiffusionSchedule, LevelSampler, deri
 from torchrl_tdp.objectives.common import get_checked, segment_mask
 
 PREDICTIONS = ("epsilon", "x0")
+REDUCTIONS = ("mean", "sum", "none")
 
 
 class _PlanLoss(LossModule):
@@ -43,8 +45,12 @@ class _PlanLoss(LossModule):
         crop_prob: float,
         states_only: bool,
         positions_per_level: int | None,
+        reduction: str | None,
     ):
         super().__init__()
+        self.reduction = reduction or "mean"
+        if self.reduction not in REDUCTIONS:
+            raise ValueError(f"unknown reduction {reduction!r}: expected one of {REDUCTIONS}")
         self.schedule = schedule if isinstance(schedule, DiffusionSchedule) else DiffusionSchedule(schedule)
         self.obs_dim = obs_dim
         self.action_dim = action_dim
@@ -82,17 +88,21 @@ class _PlanLoss(LossModule):
             )
         return self._samplers[horizon]
 
-    def _read_plan(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """Clean plans ``x0 [B, H, D]`` and the validity mask ``[B, H]``."""
+    def _read_plan(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
+        """Clean plans ``x0 [N, H, D]``, the validity mask ``[N, H]`` and the leading batch
+        shape ``B`` of the input ``[*B, H, ...]`` (``N = prod(B)``)."""
         keys = self.tensor_keys
         obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3)
         parts = [obs]
         if not self.states_only:
             act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3)
-            if act.shape[:2] != obs.shape[:2]:
-                raise ValueError(f"action batch {tuple(act.shape[:2])} differs from observation {tuple(obs.shape[:2])}")
+            if act.shape[:-1] != obs.shape[:-1]:
+                raise ValueError(f"action batch {tuple(act.shape[:-1])} differs from observation {tuple(obs.shape[:-1])}")
             parts.append(act)
-        return torch.cat(parts, dim=-1), segment_mask(tensordict, keys.mask, obs.shape[:2])
+        mask = segment_mask(tensordict, keys.mask, obs.shape[:-1])
+        horizon = obs.shape[-2]
+        x0 = torch.cat(parts, dim=-1)
+        return x0.reshape(-1, horizon, x0.shape[-1]), mask.reshape(-1, horizon), obs.shape[:-2]
 
     def _noised(
         self, x0: torch.Tensor, mask: torch.Tensor
@@ -148,9 +158,11 @@ class TemporalDiffusionLoss(_PlanLoss):
         crop_prob: float = 0.0,
         states_only: bool = False,
         positions_per_level: int | None = None,
+        reduction: str | None = None,
     ):
         super().__init__(
-            denoiser, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only, positions_per_level
+            denoiser, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only, positions_per_level,
+            reduction,
         )
         if prediction not in PREDICTIONS:
             raise ValueError(f"unknown prediction {prediction!r}: expected one of {PREDICTIONS}")
@@ -173,22 +185,27 @@ class TemporalDiffusionLoss(_PlanLoss):
             weights[:, 0, self.obs_dim :] *= self.action_weight
         return weights
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        x0, mask = self._read_plan(tensordict)
+        x0, mask, batch_shape = self._read_plan(tensordict)
         x_noisy, levels, noise, x0, mask = self._noised(x0, mask)
         horizon = x0.shape[1]
         pred = self.denoiser(x_noisy, levels)
         target = noise if self.prediction == "epsilon" else x0
         weights = self._weights(mask, levels)
         sq_err = (pred - target) ** 2
-        loss = (sq_err * weights).sum() / weights.sum().clamp(min=1.0)
+        if self.reduction == "mean":
+            loss = (sq_err * weights).sum() / weights.sum().clamp(min=1.0)
+        else:
+            loss = self._reduce_loss(sq_err, weights=weights)
+            loss = loss.reshape(*batch_shape, *loss.shape[1:]) if self.reduction == "none" else loss
         first_step = sq_err[:, 0, self.obs_dim :].mean() if not self.states_only else sq_err[:, min(1, horizon - 1)].mean()
         return TensorDict(
             {
                 "loss_diffusion": loss,
                 "first_step_error": first_step.detach(),
                 "mean_level": levels.float().mean(),
-                "horizon": torch.tensor(float(horizon)),
+                "horizon": torch.tensor(float(horizon), device=x0.device),
             },
             batch_size=[],
         )
@@ -230,10 +247,11 @@ class ValueGuideLoss(_PlanLoss):
         crop_prob: float = 0.0,
         states_only: bool = False,
         positions_per_level: int | None = None,
+        reduction: str | None = None,
     ):
         super().__init__(
             value_network, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only,
-            positions_per_level,
+            positions_per_level, reduction,
         )
         self.value_network = value_network
 
@@ -244,17 +262,21 @@ class ValueGuideLoss(_PlanLoss):
 
     out_keys = ["loss_value", "value_mean", "target_mean", "value_correlation"]
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        x0, mask = self._read_plan(tensordict)
+        x0, mask, batch_shape = self._read_plan(tensordict)
         target = get_checked(tensordict, self.tensor_keys.value_target, name="value_target")
-        if target.shape[:2] != x0.shape[:2] or target[0, 0].numel() != 1:
+        step_shape = (*batch_shape, x0.shape[1])
+        if tuple(target.shape[: len(step_shape)]) != step_shape or target.numel() != x0.shape[0] * x0.shape[1]:
             raise ValueError(
-                f"value_target must be the per-step return-to-go [B, H] or [B, H, 1], got {tuple(target.shape)}"
+                f"value_target must be the per-step return-to-go [*B, H] or [*B, H, 1] with [*B, H] = "
+                f"{list(step_shape)}, got {tuple(target.shape)}"
             )
-        target = target[:, 0].reshape(-1, 1)
+        target = target.reshape(x0.shape[0], x0.shape[1])[:, :1].to(x0.dtype)
         x_noisy, levels, _, x0, _ = self._noised(x0, mask)
         value = self.value_network(x_noisy, levels)
-        loss = ((value - target) ** 2).mean()
+        loss = self._reduce_loss((value - target) ** 2)
+        loss = loss.reshape(*batch_shape, 1) if self.reduction == "none" else loss
         stacked = torch.stack([value.detach().flatten(), target.flatten()])
         corr = torch.corrcoef(stacked)[0, 1] if x0.shape[0] > 1 else torch.tensor(float("nan"))
         return TensorDict(

@@ -9,10 +9,12 @@ denoising step is one network call on ``N * num_candidates`` plans.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import InteractionType, TensorDictModuleBase
+from tensordict.nn.probabilistic import interaction_type
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import Bounded, TensorSpec, Unbounded
@@ -23,6 +25,7 @@ from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, Stage, conditi
 STATE_KEYS = ("plans", "plan_values", "last_value", "steps_since_replan")
 STATE_DTYPES = {"steps_since_replan": torch.int64}  # the others are float32
 DIAGNOSTIC_KEYS = ("replanned", "denoise_steps", "value")
+RANDOM_TYPES = (InteractionType.RANDOM, None)
 
 
 class DiffusionPlannerBase(TensorDictModuleBase):
@@ -41,6 +44,13 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         inverse_dynamics: when given, plans hold states only and actions are
             ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser).
         action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
+        deterministic_seed: seed of the noise under a deterministic exploration type.
+
+    Exploration types (:func:`torchrl.envs.set_exploration_type`): ``RANDOM`` (and none set)
+    samples fresh noise; ``DETERMINISTIC``, ``MODE``, ``MEAN`` and ``MEDIAN`` draw every noise of a
+    decision from a generator seeded with ``deterministic_seed``, so a given observation and
+    state always give the same action. Fixed noise rather than zero noise keeps the ``M``
+    candidates distinct and every plan a sample the model was trained to denoise.
     """
 
     diagnostic_keys: tuple[str, ...] = DIAGNOSTIC_KEYS
@@ -67,6 +77,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: str = "planner",
+        deterministic_seed: int = 0,
     ):
         super().__init__()
         if not 1 <= top_m <= num_candidates:
@@ -89,6 +100,9 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.action_key = action_key
         self.is_init_key = is_init_key
         self.state_key = state_key
+        self.deterministic_seed = deterministic_seed
+        self._generator: torch.Generator | None = None
+        self._warned_stateless = False
         low = high = None
         if isinstance(action_spec, Bounded):
             low, high = action_spec.space.low.float(), action_spec.space.high.float()
@@ -139,10 +153,20 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         return {"plans": (m, h, d), "plan_values": (m,), "last_value": (1,), "steps_since_replan": (1,)}
 
     def make_tensordict_primer(self):
-        """A :class:`~torchrl.envs.TensorDictPrimer` that adds the planner state to the env."""
-        from torchrl.envs import TensorDictPrimer
+        """The env transforms that give the planner what it reads: a
+        :class:`~torchrl.envs.TensorDictPrimer` of its state (plus :meth:`_extra_primers`).
 
-        return TensorDictPrimer(self.state_specs(), expand_specs=True)
+        A :class:`~torchrl.envs.Compose` of primers when there are several, so TorchRL's
+        ``get_primers_from_module`` / ``Collector(auto_register_policy_transforms=True)`` /
+        ``GymEnv(policy=planner)`` wire them and skip the ones an env already has.
+        """
+        from torchrl.envs import Compose, TensorDictPrimer
+
+        primers = [TensorDictPrimer(self.state_specs(), expand_specs=True), *self._extra_primers()]
+        return primers[0] if len(primers) == 1 else Compose(*primers)
+
+    def _extra_primers(self) -> list:
+        return []
 
     def _read_state(self, tensordict: TensorDictBase, n: int) -> dict[str, torch.Tensor] | None:
         keys = [(self.state_key, k) for k in STATE_KEYS]
@@ -176,24 +200,46 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             raise ValueError(f"observation {self.observation_key!r} contains NaN or infinite values")
         return obs
 
+    def _read_is_init(self, tensordict: TensorDictBase, state, n: int, device) -> torch.Tensor:
+        """``is_init [N]``; refuses a non-initial step without the carried state."""
+        has_init = self.is_init_key in tensordict.keys(include_nested=True)
+        is_init = tensordict.get(self.is_init_key).reshape(n).bool() if has_init else None
+        if state is not None:
+            if is_init is None:
+                raise KeyError(
+                    f"planner state is present but {self.is_init_key!r} is not: add torchrl.envs.InitTracker() to the env"
+                )
+            return is_init
+        if is_init is None:
+            if not self._warned_stateless:
+                warnings.warn(
+                    f"{type(self).__name__} called without its state or {self.is_init_key!r}: every such call plans "
+                    "from scratch. In an env, add planner.make_tensordict_primer() and InitTracker()",
+                    stacklevel=3,
+                )
+                self._warned_stateless = True
+            return torch.ones(n, dtype=torch.bool, device=device)
+        if not bool(is_init.all()):
+            raise KeyError(
+                f"planner state {self.state_key!r} is missing at a step that is not an episode start: "
+                "add planner.make_tensordict_primer() to the env (TorchRL drops keys its specs do not declare)"
+            )
+        return is_init
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = self._read_observation(tensordict)
         batch_shape = obs.shape[:-1]
         n = math.prod(batch_shape)
         state = self._read_state(tensordict, n)
-        if self.is_init_key in tensordict.keys(include_nested=True):
-            is_init = tensordict.get(self.is_init_key).reshape(n).bool()
-        elif state is None:
-            is_init = torch.ones(n, dtype=torch.bool, device=obs.device)
-        else:
-            raise KeyError(
-                f"planner state is present but {self.is_init_key!r} is not: add torchrl.envs.InitTracker() to the env"
-            )
+        is_init = self._read_is_init(tensordict, state, n, obs.device)
         if state is None:
             state = {
                 name: torch.zeros(n, *shape, dtype=STATE_DTYPES.get(name, torch.float32), device=obs.device)
                 for name, shape in self._state_shapes.items()
             }
+        self._generator = None
+        if interaction_type() not in RANDOM_TYPES:
+            self._generator = torch.Generator(device=obs.device).manual_seed(self.deterministic_seed)
         obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).float())
         action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict)
         action = self.action_normalizer.unnormalize(action_n)
@@ -216,7 +262,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
 
     # -- candidate denoising --------------------------------------------------------------
     def _noise(self, *shape: int, like: torch.Tensor) -> torch.Tensor:
-        return torch.randn(*shape, dtype=like.dtype, device=like.device)
+        return torch.randn(*shape, dtype=like.dtype, device=like.device, generator=self._generator)
 
     def _run_stages(
         self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor
@@ -240,7 +286,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                     self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
                     condition=condition, value_fn=self.value_network, guide=self.guide,
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
-                    clip_denoised=self.clip_denoised,
+                    clip_denoised=self.clip_denoised, generator=self._generator,
                 )
         return x, values
 

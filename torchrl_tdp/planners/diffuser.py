@@ -55,7 +55,7 @@ class DiffuserPlanner(DiffusionPlannerBase):
         else:
             x0 = start.repeat_interleave(m, dim=0)
             levels = torch.full(x0.shape[:-1], self.warm_start_level, dtype=torch.long, device=x0.device)
-            x, stage = self.schedule.q_sample(x0, levels, torch.randn_like(x0)), self.warm
+            x, stage = self.schedule.q_sample(x0, levels, self._noise(*x0.shape, like=x0)), self.warm
         x, values = self._run_stages(x, [stage], obs)
         if values is None:
             values = self._values(x, self.final_levels)

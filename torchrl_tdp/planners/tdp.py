@@ -8,6 +8,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from torchrl_tdp.diffusion import derive_kappa, plan_levels, refinement_schedule, triangular_schedule
+from torchrl_tdp.envs.transforms import PreviousReward
 from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
 REPLAN_CRITERIA = ("value", "state", "interval", "never")
@@ -83,6 +84,9 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     def _extra_in_keys(self):
         return [self.reward_key] if self.replan == "value" else []
 
+    def _extra_primers(self) -> list:
+        return [PreviousReward(out_key=self.reward_key)] if self.replan == "value" else []
+
     def _stages(self):
         return [self.triangular, [self.refinement]]
 
@@ -143,7 +147,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                 if self.reward_key not in tensordict.keys(include_nested=True):
                     raise KeyError(
                         f"the value replanning criterion needs the last reward under {self.reward_key!r}: "
-                        "add torchrl_tdp.envs.PreviousReward() to the env"
+                        "add planner.make_tensordict_primer() to the env (it brings torchrl_tdp.envs.PreviousReward)"
                     )
                 reward = tensordict.get(self.reward_key).reshape(n).to(obs)[idx]
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]

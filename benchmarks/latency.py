@@ -32,7 +32,7 @@ from utils import make_eval_env  # noqa: E402
 
 from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_step  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
-from torchrl_tdp.factory import make_models, make_planner  # noqa: E402
+from torchrl_tdp.factory import make_models, make_planner, resolve_device  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 
 PLANNERS = {
@@ -44,13 +44,20 @@ PLANNERS = {
 }
 
 
+def _sync() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
 def median_time(fn, repeats: int, warmup: int = 2) -> float:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
+        _sync()
         start = time.perf_counter()
         fn()
+        _sync()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 
@@ -87,10 +94,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--threshold", type=float, default=None, help="TDP value-criterion threshold (default: config)")
     parser.add_argument("--rollout-episodes", type=int, default=2, help="episodes for TDP's average with replans")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latency.json")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    device = resolve_device(args.device)
     bundle, models, obs_norm, act_norm = load_trained(args.checkpoint)
     cfg = bundle["config"]
     model_cfg = bundle["model_config"]
@@ -101,31 +110,31 @@ def main(argv=None) -> dict:
     planners = {}
     for name, options in PLANNERS.items():
         extra = {"top_m": cfg["profile"]["top_m"], "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
-        planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm)
+        planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
     n = args.envs
     results = {}
 
     # one guided denoising step on the same batch of N * M plans
     tdp = planners["tdp"]
-    x = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim)
-    state = torch.randn(n * m, tdp.obs_dim)
-    levels, next_levels = tdp.refinement.steps[0]
+    x = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim, device=device)
+    state = torch.randn(n * m, tdp.obs_dim, device=device)
+    levels, next_levels = (lv.to(device) for lv in tdp.refinement.steps[0])
     step = lambda: reverse_step(  # noqa: E731
         models["denoiser"], tdp.schedule, x, levels, next_levels, value_fn=models["value"],
         guide=GuideConfig(**guide), condition=lambda z: condition_first_state(z, state))
     results["guided_step"] = median_time(step, args.repeats)
 
-    plans = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim)
+    plans = torch.randn(n * m, model_cfg["horizon"], tdp.transition_dim, device=device)
     results["value_call"] = median_time(lambda: tdp._values(plans, tdp.final_levels), args.repeats)
 
     init_td = observations(tdp, n, True)
     results["tdp_triangular"] = median_time(lambda: tdp(init_td.clone()), args.repeats)
     growing = make_planner({**PLANNERS["tdp"], **common, "top_m": cfg["profile"]["top_m"], "triangular": "growing"},
-                           models, model_cfg, obs_norm, act_norm)
+                           models, model_cfg, obs_norm, act_norm).to(device)
     results["tdp_triangular_growing"] = median_time(lambda: growing(init_td.clone()), args.repeats)
     carried = tdp(init_td.clone())["next"].select("planner")
     never = make_planner({**PLANNERS["tdp"], **common, "top_m": cfg["profile"]["top_m"], "replan": "never"},
-                         models, model_cfg, obs_norm, act_norm)
+                         models, model_cfg, obs_norm, act_norm).to(device)
     refine_td = observations(tdp, n, False, carried)
     results["tdp_refinement"] = median_time(lambda: never(refine_td.clone()), args.repeats)
     for name in ("diffuser", "ddim", "warm_start"):
@@ -136,7 +145,7 @@ def main(argv=None) -> dict:
     if model_cfg["num_steps"] != 20:
         k20 = {**model_cfg, "num_steps": 20}
         diffuser_k20 = make_planner({**PLANNERS["diffuser"], **common}, make_models(k20, tdp.obs_dim, tdp.action_dim).eval(),
-                                    k20, obs_norm, act_norm)
+                                    k20, obs_norm, act_norm).to(device)
         td = observations(diffuser_k20, n, False, diffuser_k20(observations(diffuser_k20, n, True))["next"].select("planner"))
         results["diffuser_k20"] = median_time(lambda: diffuser_k20(td.clone()), args.repeats)
     results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
@@ -168,11 +177,12 @@ def main(argv=None) -> dict:
     text = "\n".join(table) + "\n\n" + "\n".join(f"- {k}: {v:.3f}" for k, v in summary.items())
     print(f"checkpoint {args.checkpoint}, {'TDP_Inv (states only), ' if tdp.states_only else ''}"
           f"K={model_cfg['num_steps']}, H={model_cfg['horizon']}, kappa={tdp.kappa}, "
-          f"M={m}, envs={n}, threads={args.threads}, repeats={args.repeats}")
+          f"M={m}, envs={n}, threads={args.threads}, device={device}, repeats={args.repeats}")
     print(text)
     out = {"checkpoint": str(args.checkpoint), "num_steps": model_cfg["num_steps"], "horizon": model_cfg["horizon"],
            "kappa": tdp.kappa, "states_only": tdp.states_only,
-           "candidates": m, "envs": n, "threads": args.threads, "repeats": args.repeats, "threshold": threshold,
+           "candidates": m, "envs": n, "threads": args.threads, "device": str(device), "repeats": args.repeats,
+           "threshold": threshold,
            "latency_s": results, "summary": summary}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

@@ -7,6 +7,7 @@ defaults:
 
 seed: 0
 run_dir: runs/${task.name}-${profile.name}
+device: auto             # auto: cuda when available, else cpu (training, evaluation, demo)
 
 dataset:
   spec: ${task.dataset}
@@ -89,7 +90,7 @@ guide:
 
 evaluate:
   checkpoint: ${run_dir}/checkpoint.pt
-  planners: [tdp, diffuser]
+  planners: [tdp, unguided, diffuser]
   episodes: ${profile.eval_episodes}
   num_envs: ${profile.eval_envs}
   max_steps: null        # default: the dataset's evaluation episode length

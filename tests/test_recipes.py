@@ -9,6 +9,7 @@ from hydra.errors import ConfigCompositionException
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
+import demo as demo_recipe  # noqa: E402
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
@@ -16,7 +17,7 @@ from utils import make_eval_env, make_planners  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
-from torchrl_tdp.loading import load_trained  # noqa: E402
+from torchrl_tdp.loading import load_planner, load_trained  # noqa: E402
 from torchrl_tdp.data.generate import generate_pointmaze  # noqa: E402
 
 TINY = [
@@ -121,14 +122,23 @@ def test_bad_checkpoints_and_config_keys(maze_data, tmp_path):
 
 
 def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
-    cfg = config(tmp_path, "train.steps=2", "evaluate.planners=[tdp,diffuser]")
-    train_recipe.train(cfg)
+    cfg = config(tmp_path, "train.steps=2")
+    ckpt = train_recipe.train(cfg)
     results = evaluate_recipe.evaluate(cfg)
-    assert set(results) == {"tdp", "diffuser"}
+    assert set(results) == {"tdp", "unguided", "diffuser"}
     assert results["diffuser"]["denoise_steps_per_decision"] == 8
     out = Path(cfg.evaluate.out_dir)
     assert (out / "results.json").exists() and (out / "returns.png").exists() and (out / "plans.png").exists()
-    assert "| tdp |" in (out / "table.md").read_text()
+    table = (out / "table.md").read_text()
+    assert "| tdp |" in table and "Δ vs unguided (paired)" in table
+    lines = demo_recipe.verdict(results).split("\n")
+    assert [line.split(":")[0] for line in lines] == ["speed-up", "[demo] TDP vs Diffuser", "[demo] guided vs unguided",
+                                                      "[demo] guided vs unguided"]
+    # the library's loading path builds the same planners outside the recipes
+    planner = load_planner(ckpt, "unguided", num_candidates=2, top_m=1)
+    assert planner.guide is None and planner.num_candidates == 2 and planner.eval_env_spec["id"].startswith("PointMaze")
+    with pytest.raises(KeyError, match="configures no planner"):
+        load_planner(ckpt, "nope")
 
 
 @pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_medium", "pointmaze_large",

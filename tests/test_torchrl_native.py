@@ -164,3 +164,54 @@ def test_segment_dataset_reads_torchrl_dataset_layouts(with_episode):
     # return-to-go of an all-ones reward is the number of steps left in the episode
     targets = data.buffer[:]["value_target"].reshape(3, 30)
     assert targets[0, :3].tolist() == [30.0, 29.0, 28.0] and targets[2, -1].item() == 1.0
+
+
+class HostSyncs(torch.overrides.TorchFunctionMode):
+    """Counts the calls that make the host wait for a device (a CPU proxy of CUDA's sync debug mode)."""
+
+    SYNCS = {"__bool__", "__int__", "__float__", "__index__", "item", "tolist", "nonzero"}
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        self.count += getattr(func, "__name__", "") in self.SYNCS
+        return func(*args, **(kwargs or {}))
+
+
+def _refinement_syncs(planner) -> int:
+    td = planner(_first_step())
+    nxt = _first_step(seed=1)
+    nxt["is_init"][:] = False
+    nxt.update(td["next"].select("planner"))
+    with HostSyncs() as syncs:
+        planner(nxt)
+    return syncs.count
+
+
+def test_host_syncs_per_decision_and_loss_step():
+    # one sync picks the envs to refine, one the envs to replan; validation adds one per input
+    assert _refinement_syncs(make_tdp(validate=False)) == 2
+    assert _refinement_syncs(make_tdp(validate=True)) == 5  # + observation, state, reward
+    assert _refinement_syncs(make_diffuser(validate=False)) == 2
+    loss, td = _loss_and_batch()
+    loss(td)  # builds the level table once
+    with HostSyncs() as syncs:
+        loss(td)
+    assert syncs.count == 2  # observation and action finiteness
+    fast = TemporalDiffusionLoss(loss.denoiser, T_K, T_OBS, T_ACT, validate=False)
+    fast(td)
+    with HostSyncs() as syncs:
+        fast(td)
+    assert syncs.count == 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_planner_on_cuda_with_env_on_cpu():
+    planner = make_tdp().to("cuda")
+    out = planner(_first_step())
+    assert out["action"].device.type == "cpu"
+    torch.cuda.set_sync_debug_mode("warn")
+    _refinement_syncs(planner)
+    torch.cuda.set_sync_debug_mode(0)

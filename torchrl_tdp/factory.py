@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+import torch
 from torch import nn
 from torchrl.data import TensorSpec
 
@@ -18,6 +19,16 @@ from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.planners import DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
 
 PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner}
+
+
+def resolve_device(name: str | None = "auto") -> torch.device:
+    """``"auto"`` (or ``None``): CUDA when available, else the CPU; otherwise ``torch.device(name)``."""
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} was asked for, but CUDA is not available here: use device=cpu or auto")
+    return device
 
 
 def transition_dim(model_cfg: Mapping, obs_dim: int, action_dim: int) -> int:

@@ -18,17 +18,29 @@ from evaluate import evaluate  # noqa: E402
 from train import train  # noqa: E402
 from utils import make_offline_data  # noqa: E402
 
+from torchrl_tdp.evaluation import paired_difference  # noqa: E402
+
 
 def verdict(results: dict) -> str:
-    """Says plainly whether TDP reached 10x Diffuser's decisions/s at a score within 10%."""
+    """Says plainly, in three lines: TDP's speed-up over Diffuser, TDP's score against Diffuser's,
+    and whether value guidance beat the same model unguided (paired over the shared episodes)."""
     tdp, diffuser = results["tdp"], results["diffuser"]
     speedup = tdp["decisions_per_s"] / diffuser["decisions_per_s"]
     key = "score_mean" if "score_mean" in tdp else "return_mean"
-    gap = (tdp[key] - diffuser[key]) / max(abs(diffuser[key]), 1e-9)
-    fast = "at least" if speedup >= 10 else "LESS than"
-    close = "within" if gap >= -0.10 else "NOT within"
-    return (f"TDP makes {speedup:.1f}x Diffuser's decisions per second ({fast} 10x); its {key.split('_')[0]} "
-            f"{tdp[key]:.1f} is {gap:+.1%} of Diffuser's {diffuser[key]:.1f} ({close} 10% below it).")
+    unit = key.split("_")[0]
+    lines = [f"speed-up: TDP makes {speedup:.1f}x Diffuser's decisions per second "
+             f"({'at least' if speedup >= 10 else 'LESS than'} 10x)."]
+    mean, se = paired_difference(tdp, diffuser)
+    lines.append(f"TDP vs Diffuser: {unit} {tdp[key]:.1f} vs {diffuser[key]:.1f}, paired difference {mean:+.1f} ± {se:.1f} "
+                 f"({'within' if abs(mean) <= 2 * se else 'beyond'} two standard errors).")
+    if "unguided" in results:
+        for name, r in (("TDP", tdp), ("Diffuser", diffuser)):
+            mean, se = paired_difference(r, results["unguided"])
+            beats = mean > 2 * se
+            lines.append(f"guided vs unguided: {name} {'BEATS' if beats else 'does NOT beat'} unguided TDP by more than two "
+                         f"paired standard errors ({mean:+.1f} ± {se:.1f}): guidance "
+                         f"{'steers' if beats else 'is not shown to steer'} here.")
+    return "\n[demo] ".join(lines)
 
 
 @hydra.main(config_path="../../configs", config_name="config", version_base="1.3")

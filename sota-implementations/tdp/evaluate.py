@@ -18,9 +18,9 @@ from omegaconf import DictConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from utils import make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
+from utils import close_logger, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
 
-from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.evaluation import evaluate_planner, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
@@ -30,15 +30,22 @@ COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("retur
 
 
 def format_table(results: dict[str, dict]) -> str:
-    """Markdown table of the paper's columns, with speed-ups against ``diffuser`` when present."""
-    header = "| planner | " + " | ".join(c[1] for c in COLUMNS) + " | speed-up vs diffuser |"
-    lines = [header, "|" + "---|" * (len(COLUMNS) + 2)]
+    """Markdown table of the paper's columns, with speed-ups against ``diffuser`` and paired
+    differences (mean ± se over the shared evaluation episodes) to ``unguided`` and ``diffuser``."""
+    controls = [c for c in ("unguided", "diffuser") if c in results]
+    header = ("| planner | " + " | ".join(c[1] for c in COLUMNS) + " | speed-up vs diffuser | "
+              + "".join(f"Δ vs {c} (paired) | " for c in controls))
+    lines = [header.rstrip(), "|" + "---|" * (len(COLUMNS) + 2 + len(controls))]
     base = results.get("diffuser", {}).get("decisions_per_s")
     for name, r in results.items():
         cells = [format(r[k], f) if k in r else "-" for k, _, f in COLUMNS]
         speedup = f"{r['decisions_per_s'] / base:.1f}x" if base else "-"
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {speedup} |")
-    return "\n".join(lines)
+        paired = []
+        for c in controls:
+            mean, se = paired_difference(r, results[c]) if c != name else (0.0, 0.0)
+            paired.append("-" if c == name else f"{mean:+.1f} ± {se:.1f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {speedup} | " + "".join(f"{p} | " for p in paired))
+    return "\n".join(line.rstrip() for line in lines)
 
 
 def _maze_snapshots(td, steps, obs_norm) -> list:
@@ -71,7 +78,8 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     for name, planner in planners.items():
         start = time.perf_counter()
         env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
-        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=True)
+        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=True,
+                                  progress=f"evaluate {name}")
         env.close()
         td = result.pop("rollouts")[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
         curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
@@ -96,6 +104,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
             for key in ("score_mean", "return_mean", "decisions_per_s", "denoise_steps_per_decision", "replan_interval"):
                 if key in r:
                     logger.log_scalar(f"eval/{name}/{key}", r[key], step=bundle["step"])
+    close_logger(logger)
     print(table)
     print("[evaluate] plots: " + ", ".join(str(p) for p in plots))
     return results

@@ -20,6 +20,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    close_logger,
     make_dataset,
     make_ema,
     make_eval_env,
@@ -34,7 +35,7 @@ from utils import (  # noqa: E402
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
-from torchrl_tdp.factory import make_models  # noqa: E402
+from torchrl_tdp.factory import make_models, resolve_device  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 
 
@@ -54,8 +55,9 @@ def train(cfg: DictConfig) -> Path:
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
           f"({time.perf_counter() - stage:.1f}s)")
     obs_dim, action_dim = dataset.obs_dim, dataset.action_dim
-    models = make_models(model_config(cfg), obs_dim, action_dim)
-    losses = make_losses(cfg, models, obs_dim, action_dim)
+    device = resolve_device(cfg.device)
+    models = make_models(model_config(cfg), obs_dim, action_dim).to(device)
+    losses = make_losses(cfg, models, obs_dim, action_dim).to(device)
     optimizer = make_optimizer(cfg, models)
     ema = make_ema(cfg, models)
     step, logger_state = 0, None
@@ -71,6 +73,8 @@ def train(cfg: DictConfig) -> Path:
         ema.load_state_dict(bundle["ema_state"])
         optimizer.load_state_dict(bundle["optimizer"])
         torch.set_rng_state(bundle["rng_state"])
+        if device.type == "cuda" and bundle.get("cuda_rng_state") is not None:
+            torch.cuda.set_rng_state(bundle["cuda_rng_state"], device)
         step, logger_state = bundle["step"], bundle.get("logger")
         print(f"[train] resumed from {ckpt_path} at step {step}")
     logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state)
@@ -89,6 +93,7 @@ def train(cfg: DictConfig) -> Path:
             "ema_state": ema.state_dict(),
             "optimizer": optimizer.state_dict(),
             "rng_state": torch.get_rng_state(),
+            "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
             "normalizers": {"observation": _normalizer_state(dataset.obs_normalizer),
                             "action": _normalizer_state(dataset.action_normalizer)},
             "dataset_id": data.dataset_id,
@@ -101,7 +106,7 @@ def train(cfg: DictConfig) -> Path:
     bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step")
     window_start, window_steps = time.perf_counter(), 0
     while step < cfg.train.steps:
-        batch = dataset.sample()
+        batch = dataset.sample().to(device)
         metrics = {}
         total = 0.0
         for loss in losses.values():
@@ -139,6 +144,7 @@ def train(cfg: DictConfig) -> Path:
     bar.close()
     if not ckpt_path.exists():
         checkpoint(step)
+    close_logger(logger)
     return ckpt_path
 
 

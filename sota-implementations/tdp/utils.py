@@ -18,7 +18,7 @@ from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
 from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.envs import env_from_spec, make_env
-from torchrl_tdp.factory import make_planner
+from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 
 MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
@@ -95,6 +95,13 @@ def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger
     return logger
 
 
+def close_logger(logger: Logger | None) -> None:
+    """End the logger's run (a wandb run is finished, so the next recipe stage starts its own)."""
+    finish = getattr(getattr(logger, "experiment", None), "finish", None)
+    if callable(finish):
+        finish()
+
+
 def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int | None = None):
     """The dataset's evaluation env, checked against the checkpoint's sizes."""
     spec = bundle.get("eval_env_spec")
@@ -109,12 +116,14 @@ def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int 
 
 
 def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, action_spec) -> dict[str, Any]:
+    """The planners ``names`` of ``cfg.planners`` on the trained models, on ``cfg.device``."""
     unknown = [n for n in names if n not in cfg.planners]
     if unknown:
         raise KeyError(f"unknown planners {unknown}: configured ones are {sorted(cfg.planners)}")
+    device = resolve_device(cfg.device)
     return {
         name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
                            loss_cfg=bundle["config"]["loss"],
-                           **({"reward_scale": cfg.dataset.reward_scale} if cfg.planners[name].type == "tdp" else {}))
+                           **({"reward_scale": cfg.dataset.reward_scale} if cfg.planners[name].type == "tdp" else {})).to(device)
         for name in names
     }

@@ -55,6 +55,7 @@ def reverse_step(
     prediction: str = "epsilon",
     clip_denoised: float | None = None,
     generator: torch.Generator | None = None,
+    validate: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Move every position of ``x [B, T, D]`` from ``levels`` to ``next_levels`` (``[T]`` or
     ``[B, T]``), with one denoiser call. Returns ``(x_next, values)``: ``values [B]`` is ``J``
@@ -63,14 +64,15 @@ def reverse_step(
     ``sampler="ddpm"`` samples the posterior ``q(x_{l'} | x_l, x0_hat)`` (any jump ``l - l'``);
     ``"ddim"`` takes the DDIM update with noise scale ``eta``. Positions whose level does not
     change are returned untouched. ``condition`` (e.g. first-state inpainting) is applied after
-    each guidance step and after the update.
+    each guidance step and after the update. ``validate=False`` skips the level checks (host
+    syncs) for schedules known to be valid.
     """
     condition = condition or (lambda z: z)
     batch_shape = x.shape[:-1]
     levels = levels.expand(batch_shape)
     next_levels = next_levels.expand(batch_shape)
     moving = (next_levels < levels).unsqueeze(-1)
-    _, post_var = schedule.posterior(x, x, levels, next_levels)
+    _, post_var = schedule.posterior(x, x, levels, next_levels, validate)
     values = None
     if guide is not None and value_fn is not None and guide.n_guide_steps > 0:
         guided = moving & (levels > guide.t_stopgrad).unsqueeze(-1)
@@ -82,7 +84,7 @@ def reverse_step(
     with torch.no_grad():
         out = denoiser(x, levels)
     if prediction == "epsilon":
-        x0 = schedule.predict_x0(x, levels, out)
+        x0 = schedule.predict_x0(x, levels, out, validate)
     elif prediction == "x0":
         x0 = out
     else:
@@ -91,10 +93,10 @@ def reverse_step(
         x0 = x0.clamp(-clip_denoised, clip_denoised)
     noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
     if sampler == "ddpm":
-        mean, var = schedule.posterior(x0, x, levels, next_levels)
+        mean, var = schedule.posterior(x0, x, levels, next_levels, validate)
         x_next = mean + var.sqrt() * noise
     elif sampler == "ddim":
-        eps = schedule.predict_eps(x, levels, x0)
+        eps = schedule.predict_eps(x, levels, x0, validate)
         abar_next = schedule.alphas_cumprod[next_levels].unsqueeze(-1)
         sigma2 = eta**2 * post_var
         x_next = abar_next.sqrt() * x0 + (1 - abar_next - sigma2).clamp(min=0).sqrt() * eps

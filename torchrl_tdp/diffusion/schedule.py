@@ -43,30 +43,32 @@ class DiffusionSchedule(nn.Module):
             "alphas_cumprod", torch.cat([alphas_cumprod.new_ones(1), alphas_cumprod]).float()
         )
 
-    def _gather(self, table: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
+    def _gather(self, table: torch.Tensor, levels: torch.Tensor, validate: bool = True) -> torch.Tensor:
         if levels.dtype not in (torch.int64, torch.int32):
             raise TypeError(f"levels must be an integer tensor, got {levels.dtype}")
-        if levels.numel() and (int(levels.min()) < 0 or int(levels.max()) > self.num_steps):
+        if validate and levels.numel() and (int(levels.min()) < 0 or int(levels.max()) > self.num_steps):
             raise ValueError(f"levels must lie in [0, {self.num_steps}]")
         return table[levels].unsqueeze(-1)
 
-    def q_sample(self, x0: torch.Tensor, levels: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    # ``validate=False`` skips the range checks (host syncs) for levels known to be valid,
+    # e.g. a planner's precomputed schedules.
+    def q_sample(self, x0: torch.Tensor, levels: torch.Tensor, noise: torch.Tensor, validate: bool = True) -> torch.Tensor:
         """Forward noising ``x_l = sqrt(abar_l) x0 + sqrt(1 - abar_l) noise`` per position."""
-        abar = self._gather(self.alphas_cumprod, levels)
+        abar = self._gather(self.alphas_cumprod, levels, validate)
         return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
 
-    def predict_x0(self, x: torch.Tensor, levels: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+    def predict_x0(self, x: torch.Tensor, levels: torch.Tensor, eps: torch.Tensor, validate: bool = True) -> torch.Tensor:
         """Invert ``q_sample`` given a noise estimate; positions at level 0 are returned as is."""
-        abar = self._gather(self.alphas_cumprod, levels)
+        abar = self._gather(self.alphas_cumprod, levels, validate)
         return (x - (1 - abar).sqrt() * eps) / abar.sqrt()
 
-    def predict_eps(self, x: torch.Tensor, levels: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+    def predict_eps(self, x: torch.Tensor, levels: torch.Tensor, x0: torch.Tensor, validate: bool = True) -> torch.Tensor:
         """Noise implied by ``x`` and a clean estimate; zero at level 0."""
-        abar = self._gather(self.alphas_cumprod, levels)
+        abar = self._gather(self.alphas_cumprod, levels, validate)
         return (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-12)
 
     def posterior(
-        self, x0: torch.Tensor, x: torch.Tensor, levels: torch.Tensor, next_levels: torch.Tensor
+        self, x0: torch.Tensor, x: torch.Tensor, levels: torch.Tensor, next_levels: torch.Tensor, validate: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and variance of ``q(x_{l'} | x_l, x0)`` for any ``l' <= l`` per position.
 
@@ -76,10 +78,10 @@ class DiffusionSchedule(nn.Module):
         Positions with ``l' == l`` keep ``x`` with zero variance. Shapes: mean ``[*B, T, D]``,
         variance ``[*B, T, 1]``.
         """
-        if bool((next_levels > levels).any()):
+        if validate and bool((next_levels > levels).any()):
             raise ValueError("next_levels must not exceed levels")
-        abar = self._gather(self.alphas_cumprod, levels)
-        abar_next = self._gather(self.alphas_cumprod, next_levels)
+        abar = self._gather(self.alphas_cumprod, levels, validate)
+        abar_next = self._gather(self.alphas_cumprod, next_levels, validate)
         moving = (next_levels < levels).unsqueeze(-1)
         denom = torch.where(moving, 1 - abar, torch.ones_like(abar))
         beta_jump = 1 - abar / abar_next

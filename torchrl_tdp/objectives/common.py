@@ -9,11 +9,16 @@ COLLECTOR_MASK = ("collector", "mask")  # written by torchrl's SliceSampler(pad_
 
 
 def get_checked(
-    tensordict: TensorDictBase, key: NestedKey, *, name: str, last_dim: int | None = None, ndim: int | None = None
+    tensordict: TensorDictBase,
+    key: NestedKey,
+    *,
+    name: str,
+    last_dim: int | None = None,
+    ndim: int | None = None,
+    finite: bool = True,
 ) -> torch.Tensor:
-    """``tensordict[key]`` after checking presence, rank, last dimension and finiteness.
-
-    ``ndim`` is the least number of dims (``[*B, H, D]`` has ``len(B) + 2``)."""
+    """``tensordict[key]`` after checking presence, rank, last dimension and (``finite``, one
+    host sync) finiteness. ``ndim`` is the least number of dims (``[*B, H, D]`` has ``len(B) + 2``)."""
     if key not in tensordict.keys(include_nested=True):
         raise KeyError(
             f"{name} key {key!r} is missing from the batch (keys: {sorted(map(str, tensordict.keys(True, True)))}); "
@@ -24,7 +29,7 @@ def get_checked(
         raise ValueError(f"{name} {key!r} must have at least {ndim} dims [*batch, horizon, ...], got shape {tuple(value.shape)}")
     if last_dim is not None and value.shape[-1] != last_dim:
         raise ValueError(f"{name} {key!r} has last dimension {value.shape[-1]}, expected {last_dim}")
-    if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+    if finite and value.is_floating_point() and not bool(torch.isfinite(value).all()):
         raise ValueError(f"{name} {key!r} contains NaN or infinite values")
     return value
 

@@ -46,8 +46,10 @@ class _PlanLoss(LossModule):
         states_only: bool,
         positions_per_level: int | None,
         reduction: str | None,
+        validate: bool,
     ):
         super().__init__()
+        self.validate = validate
         self.reduction = reduction or "mean"
         if self.reduction not in REDUCTIONS:
             raise ValueError(f"unknown reduction {reduction!r}: expected one of {REDUCTIONS}")
@@ -92,10 +94,12 @@ class _PlanLoss(LossModule):
         """Clean plans ``x0 [N, H, D]``, the validity mask ``[N, H]`` and the leading batch
         shape ``B`` of the input ``[*B, H, ...]`` (``N = prod(B)``)."""
         keys = self.tensor_keys
-        obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3)
+        obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3,
+                          finite=self.validate)
         parts = [obs]
         if not self.states_only:
-            act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3)
+            act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3,
+                              finite=self.validate)
             if act.shape[:-1] != obs.shape[:-1]:
                 raise ValueError(f"action batch {tuple(act.shape[:-1])} differs from observation {tuple(obs.shape[:-1])}")
             parts.append(act)
@@ -112,7 +116,7 @@ class _PlanLoss(LossModule):
         levels = self.level_sampler(x0.shape[1]).sample(x0.shape[0]).to(x0.device)
         x0, mask = x0[:, : levels.shape[1]], mask[:, : levels.shape[1]]
         noise = torch.randn_like(x0)
-        x_noisy = self.schedule.q_sample(x0, levels, noise)
+        x_noisy = self.schedule.q_sample(x0, levels, noise, validate=False)  # levels from the table are valid
         x_noisy[:, 0, : self.obs_dim] = x0[:, 0, : self.obs_dim]
         return x_noisy, levels, noise, x0, mask
 
@@ -137,6 +141,18 @@ class TemporalDiffusionLoss(_PlanLoss):
         obs_dim, action_dim: sizes of ``observation`` and ``action``.
         kappa: level step between position groups; ``None`` derives ``K / (H / ppl)`` from the
             batch's horizon ``H``. ``(H, K, kappa, ppl)`` must be consistent for temporal layouts.
+        reduction: ``"mean"`` (weighted over valid, noised elements), ``"sum"`` or ``"none"``
+            (the weighted squared errors ``[*B, T, D]``).
+        validate: check every batch for NaN/inf (one host sync per entry).
+
+    Examples:
+        >>> from torchrl_tdp.modules import TemporalUnet
+        >>> loss = TemporalDiffusionLoss(TemporalUnet(3, 8, dim=8, dim_mults=(1, 2)), 8, obs_dim=2, action_dim=1)
+        >>> batch = TensorDict({"observation": torch.randn(4, 8, 2), "action": torch.randn(4, 8, 1)}, [4, 8])
+        >>> loss(batch)["loss_diffusion"].shape
+        torch.Size([])
+        >>> loss(observation=batch["observation"], action=batch["action"])[0].shape  # keyword call
+        torch.Size([])
 
     Returns a tensordict with ``loss_diffusion`` and diagnostics ``first_step_error``,
     ``mean_level``, ``horizon``; ``first_step_error`` is the error on what a planner acts
@@ -159,10 +175,11 @@ class TemporalDiffusionLoss(_PlanLoss):
         states_only: bool = False,
         positions_per_level: int | None = None,
         reduction: str | None = None,
+        validate: bool = True,
     ):
         super().__init__(
             denoiser, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only, positions_per_level,
-            reduction,
+            reduction, validate,
         )
         if prediction not in PREDICTIONS:
             raise ValueError(f"unknown prediction {prediction!r}: expected one of {PREDICTIONS}")
@@ -248,10 +265,11 @@ class ValueGuideLoss(_PlanLoss):
         states_only: bool = False,
         positions_per_level: int | None = None,
         reduction: str | None = None,
+        validate: bool = True,
     ):
         super().__init__(
             value_network, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only,
-            positions_per_level, reduction,
+            positions_per_level, reduction, validate,
         )
         self.value_network = value_network
 
@@ -265,7 +283,7 @@ class ValueGuideLoss(_PlanLoss):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         x0, mask, batch_shape = self._read_plan(tensordict)
-        target = get_checked(tensordict, self.tensor_keys.value_target, name="value_target")
+        target = get_checked(tensordict, self.tensor_keys.value_target, name="value_target", finite=self.validate)
         step_shape = (*batch_shape, x0.shape[1])
         if tuple(target.shape[: len(step_shape)]) != step_shape or target.numel() != x0.shape[0] * x0.shape[1]:
             raise ValueError(

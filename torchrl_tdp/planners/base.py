@@ -45,6 +45,12 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser).
         action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
         deterministic_seed: seed of the noise under a deterministic exploration type.
+        validate: check observations, carried state and rewards for NaN/inf at every call (one
+            host sync each); set ``False`` on an accelerator once inputs are known to be clean.
+
+    The planner runs on the device of its networks (``planner.to("cuda")``); inputs are moved
+    there and outputs written back on the device of the input observation, so an env on the
+    CPU can drive a planner on a GPU.
 
     Exploration types (:func:`torchrl.envs.set_exploration_type`): ``RANDOM`` (and none set)
     samples fresh noise; ``DETERMINISTIC``, ``MODE``, ``MEAN`` and ``MEDIAN`` draw every noise of a
@@ -78,6 +84,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         is_init_key: NestedKey = "is_init",
         state_key: str = "planner",
         deterministic_seed: int = 0,
+        validate: bool = True,
     ):
         super().__init__()
         if not 1 <= top_m <= num_candidates:
@@ -101,6 +108,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.is_init_key = is_init_key
         self.state_key = state_key
         self.deterministic_seed = deterministic_seed
+        self.validate = validate
         self._generator: torch.Generator | None = None
         self._warned_stateless = False
         low = high = None
@@ -168,6 +176,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def _extra_primers(self) -> list:
         return []
 
+    @property
+    def device(self) -> torch.device:
+        return self.schedule.alphas_cumprod.device
+
     def _read_state(self, tensordict: TensorDictBase, n: int) -> dict[str, torch.Tensor] | None:
         keys = [(self.state_key, k) for k in STATE_KEYS]
         present = [k in tensordict.keys(include_nested=True) for k in keys]
@@ -183,7 +195,12 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             spec_shape = shapes[name]
             if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape):
                 raise ValueError(f"planner state {key} has shape {tuple(value.shape)}, expected [..., {tuple(spec_shape)}]")
-            state[name] = value.reshape(n, *spec_shape)
+            state[name] = value.reshape(n, *spec_shape).to(self.device)
+        if self.validate:
+            finite = torch.stack([torch.isfinite(v).all() for v in state.values() if v.is_floating_point()])
+            if not bool(finite.all()):
+                bad = [(self.state_key, k) for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+                raise ValueError(f"planner state {bad} contains NaN or infinite values")
         return state
 
     # -- forward --------------------------------------------------------------------------
@@ -196,14 +213,14 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                 f"observation {self.observation_key!r} has size {obs.shape[-1]}, but the planner's model "
                 f"was trained on observations of size {self.obs_dim}"
             )
-        if not bool(torch.isfinite(obs).all()):
+        if self.validate and not bool(torch.isfinite(obs).all()):
             raise ValueError(f"observation {self.observation_key!r} contains NaN or infinite values")
         return obs
 
     def _read_is_init(self, tensordict: TensorDictBase, state, n: int, device) -> torch.Tensor:
         """``is_init [N]``; refuses a non-initial step without the carried state."""
         has_init = self.is_init_key in tensordict.keys(include_nested=True)
-        is_init = tensordict.get(self.is_init_key).reshape(n).bool() if has_init else None
+        is_init = tensordict.get(self.is_init_key).reshape(n).bool().to(device) if has_init else None
         if state is not None:
             if is_init is None:
                 raise KeyError(
@@ -228,28 +245,29 @@ class DiffusionPlannerBase(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = self._read_observation(tensordict)
+        out_device, device = obs.device, self.device
         batch_shape = obs.shape[:-1]
         n = math.prod(batch_shape)
         state = self._read_state(tensordict, n)
-        is_init = self._read_is_init(tensordict, state, n, obs.device)
+        is_init = self._read_is_init(tensordict, state, n, device)
         if state is None:
             state = {
-                name: torch.zeros(n, *shape, dtype=STATE_DTYPES.get(name, torch.float32), device=obs.device)
+                name: torch.zeros(n, *shape, dtype=STATE_DTYPES.get(name, torch.float32), device=device)
                 for name, shape in self._state_shapes.items()
             }
         self._generator = None
         if interaction_type() not in RANDOM_TYPES:
-            self._generator = torch.Generator(device=obs.device).manual_seed(self.deterministic_seed)
-        obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).float())
+            self._generator = torch.Generator(device=device).manual_seed(self.deterministic_seed)
+        obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).to(device, torch.float32))
         action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict)
         action = self.action_normalizer.unnormalize(action_n)
         if self.action_low is not None:
             action = torch.maximum(torch.minimum(action, self.action_high), self.action_low)
-        tensordict.set(self.action_key, action.reshape(*batch_shape, self.action_dim))
+        tensordict.set(self.action_key, action.reshape(*batch_shape, self.action_dim).to(out_device))
         for name, value in new_state.items():
-            tensordict.set(("next", self.state_key, name), value.reshape(*batch_shape, *value.shape[1:]))
+            tensordict.set(("next", self.state_key, name), value.reshape(*batch_shape, *value.shape[1:]).to(out_device))
         for name, value in diagnostics.items():
-            tensordict.set((self.state_key, name), value.reshape(*batch_shape, 1))
+            tensordict.set((self.state_key, name), value.reshape(*batch_shape, 1).to(out_device))
         return tensordict
 
     def _plan(
@@ -286,7 +304,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                     self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
                     condition=condition, value_fn=self.value_network, guide=self.guide,
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
-                    clip_denoised=self.clip_denoised, generator=self._generator,
+                    clip_denoised=self.clip_denoised, generator=self._generator, validate=False,
                 )
         return x, values
 

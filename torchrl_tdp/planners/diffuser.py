@@ -55,7 +55,7 @@ class DiffuserPlanner(DiffusionPlannerBase):
         else:
             x0 = start.repeat_interleave(m, dim=0)
             levels = torch.full(x0.shape[:-1], self.warm_start_level, dtype=torch.long, device=x0.device)
-            x, stage = self.schedule.q_sample(x0, levels, self._noise(*x0.shape, like=x0)), self.warm
+            x, stage = self.schedule.q_sample(x0, levels, self._noise(*x0.shape, like=x0), validate=False), self.warm
         x, values = self._run_stages(x, [stage], obs)
         if values is None:
             values = self._values(x, self.final_levels)
@@ -76,8 +76,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
         plan[:, 0, : self.obs_dim] = obs
         from_scratch = replanned & (is_init | (self.warm is None))
         for chosen, start in ((from_scratch, None), (replanned & ~from_scratch, prev)):
-            if bool(chosen.any()):
-                idx = chosen.nonzero().squeeze(-1)
+            idx = chosen.nonzero().squeeze(-1)
+            if idx.numel():
                 plan[idx], value[idx], n_calls = self._sample(obs[idx], None if start is None else start[idx])
                 calls[idx] += n_calls
         action = self._act(plan)

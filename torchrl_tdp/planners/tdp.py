@@ -137,9 +137,8 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
             replanned |= ~is_init & (criterion > self.threshold)
         elif self.replan == "interval":
             replanned |= steps_since + 1 >= self.interval
-        refine = ~replanned
-        if bool(refine.any()):
-            idx = refine.nonzero().squeeze(-1)
+        idx = (~replanned).nonzero().squeeze(-1)  # one host sync decides what runs
+        if idx.numel():
             new_plans, new_values = self._refine(obs[idx], plans[idx])
             plans[idx], values[idx] = new_plans, new_values
             calls[idx] += self.refinement_calls
@@ -150,10 +149,12 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                         "add planner.make_tensordict_primer() to the env (it brings torchrl_tdp.envs.PreviousReward)"
                     )
                 reward = tensordict.get(self.reward_key).reshape(n).to(obs)[idx]
+                if self.validate and not bool(torch.isfinite(reward).all()):
+                    raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
                 replanned[idx] = criterion[idx] > self.threshold
-        if bool(replanned.any()):
-            idx = replanned.nonzero().squeeze(-1)
+        idx = replanned.nonzero().squeeze(-1)
+        if idx.numel():
             plans[idx], values[idx] = self._triangular(obs[idx])
             calls[idx] += self.triangular_calls
         action = self._act(plans[:, 0])

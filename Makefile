@@ -4,11 +4,12 @@ PY := $(VENV)/bin/python
 
 .PHONY: setup test
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# torch is pinned in the same command as torchrl so pip never picks a CUDA build
-	$(PY) -m pip install --quiet "torch==2.13.0" -e ".[test]"
+	# exact versions from constraints.txt; torch is pinned in the same command as torchrl so pip
+	# never picks a CUDA build
+	$(PY) -m pip install --quiet -c constraints.txt "torch==2.13.0" -e ".[all,test]"
 	touch $@
 
 setup: $(VENV)/.installed

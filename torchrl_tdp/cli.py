@@ -1,33 +1,7 @@
-"""Console entry points: ``tdp-train``, ``tdp-evaluate``, ``tdp-demo`` run the hydra recipes of
-``sota-implementations/tdp`` (they need the source checkout, as torchrl's recipes do);
-``tdp-generate`` makes datasets."""
+"""Console entry point ``tdp-generate``: make the datasets of this project (package code, so it
+works from any install). The train / evaluate / demo recipes are scripts of a source checkout,
+as TorchRL's own are: ``python sota-implementations/tdp/train.py``."""
 from __future__ import annotations
-
-import runpy
-import sys
-from pathlib import Path
-
-RECIPES = Path(__file__).resolve().parents[1] / "sota-implementations" / "tdp"
-
-
-def _run(script: str) -> None:
-    path = RECIPES / script
-    if not path.is_file():
-        raise SystemExit(f"{path} not found: tdp-{path.stem} runs the recipes of a source checkout (pip install -e .)")
-    sys.argv[0] = str(path)
-    runpy.run_path(str(path), run_name="__main__")
-
-
-def train() -> None:
-    _run("train.py")
-
-
-def evaluate() -> None:
-    _run("evaluate.py")
-
-
-def demo() -> None:
-    _run("demo.py")
 
 
 def generate() -> None:

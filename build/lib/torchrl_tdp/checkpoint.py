@@ -1,0 +1,73 @@
+"""Training checkpoints: one bundle (weights, EMA, optimizer, normalizers, config, step, versions).
+
+Written atomically (a temporary file renamed over the target), so a killed run never leaves a
+half-written "latest" checkpoint; read with ``torch.load(weights_only=True)``.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "torchrl_tdp/checkpoint/v1"
+REQUIRED = ("format", "step", "config", "obs_dim", "action_dim", "models", "normalizers")
+
+
+def library_versions() -> dict[str, str]:
+    import tensordict
+    import torchrl
+
+    import torchrl_tdp
+
+    return {"torch": str(torch.__version__), "torchrl": str(torchrl.__version__), "tensordict": str(tensordict.__version__),
+            "torchrl_tdp": torchrl_tdp.__version__}
+
+
+def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
+    """Atomically write ``bundle`` (plain containers of tensors and primitives) to ``path``."""
+    path = Path(path)
+    missing = [k for k in REQUIRED if k not in bundle and k != "format"]
+    if missing:
+        raise KeyError(f"checkpoint bundle is missing {missing}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bundle = {"format": FORMAT, "versions": library_versions(), **bundle}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(bundle, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read and validate a bundle written by :func:`save_checkpoint`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        bundle = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for truncated or foreign files
+        raise ValueError(f"checkpoint {path} is corrupted or not a torchrl_tdp checkpoint: {err}") from err
+    if not isinstance(bundle, dict) or bundle.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a torchrl_tdp checkpoint (format {bundle.get('format') if isinstance(bundle, dict) else type(bundle)})")
+    missing = [k for k in REQUIRED if k not in bundle]
+    if missing:
+        raise ValueError(f"checkpoint {path} is incomplete: missing {missing}")
+    return bundle
+
+
+def check_dimensions(bundle: dict[str, Any], obs_dim: int, action_dim: int, where: str = "the environment") -> None:
+    """Refuse a checkpoint trained on other observation/action sizes than ``where`` has."""
+    if (bundle["obs_dim"], bundle["action_dim"]) != (obs_dim, action_dim):
+        raise ValueError(
+            f"checkpoint was trained on observations of size {bundle['obs_dim']} and actions of size "
+            f"{bundle['action_dim']}, but {where} has observations of size {obs_dim} and actions of size {action_dim}"
+        )

@@ -1,0 +1,140 @@
+"""Make offline datasets here, in Minari's format: ``python -m torchrl_tdp.data.generate NAME``.
+
+Names: ``pointmaze-umaze``, ``pointmaze-medium``, ``pointmaze-large`` (``--reward sparse`` for
+sparse rewards), written as ``tdp/pointmaze/<maze>-<reward>-v0``; and ``<env>-<kind>`` for
+``env`` in hopper, walker2d, halfcheetah and ``kind`` in random, medium, medium-replay, expert,
+medium-expert (from the committed behaviour policies), written as ``tdp/<env>/<kind>-v0``.
+Datasets go under ``$MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``) with a dataset
+card (``card.json``) beside the data.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from torchrl_tdp.data import locomotion, pointmaze
+from torchrl_tdp.data.offline import fresh_dataset_path
+
+DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
+
+
+def pointmaze_dataset_id(maze: str, reward_type: str) -> str:
+    return f"tdp/pointmaze/{maze}-{reward_type}-v0"
+
+
+def generate_pointmaze(
+    maze: str,
+    reward_type: str = "dense",
+    total_steps: int | None = None,
+    episode_steps: int = 1000,
+    action_noise: float = 0.1,
+    seed: int = 0,
+    dataset_id: str | None = None,
+    overwrite: bool = False,
+    ref_episodes: int = 20,
+    progress: bool = True,
+) -> dict:
+    """Generate a PointMaze dataset with the waypoint controller; returns its card."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type)
+    total_steps = total_steps or DEFAULT_STEPS[maze]
+    path = fresh_dataset_path(dataset_id, overwrite)
+    start = time.perf_counter()
+    env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
+    controller = pointmaze.WaypointController.for_env(env, action_noise=action_noise)
+    rng = np.random.default_rng(seed)
+    episodes, goals, returns = [], [], []
+    steps = 0
+    with tqdm(total=total_steps, desc=f"pointmaze-{maze}", unit="step", disable=not progress) as bar:
+        while steps < total_steps:
+            length = min(episode_steps, total_steps - steps)
+            buffers, reached = pointmaze.collect_episode(env, controller, length, seed + len(episodes), rng)
+            episodes.append(EpisodeBuffer(id=len(episodes), seed=seed + len(episodes), **buffers))
+            goals.append(reached)
+            returns.append(float(buffers["rewards"].sum()))
+            n = len(buffers["actions"])
+            steps += n
+            bar.update(n)
+    refs = pointmaze.reference_scores(maze, reward_type, episodes=ref_episodes, seed=seed + 10_000)
+    eval_env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=False)
+    minari.create_dataset_from_buffers(
+        dataset_id=dataset_id,
+        buffer=episodes,
+        env=env,
+        eval_env=eval_env.spec,
+        algorithm_name="WaypointController (BFS on the maze grid + PD control)",
+        author="torchrl_tdp",
+        code_permalink="torchrl_tdp/data/generate.py",
+        ref_min_score=refs["ref_min_score"],
+        ref_max_score=refs["ref_max_score"],
+        description=(
+            f"PointMaze {maze} ({reward_type} reward) driven by a waypoint controller to goals drawn anew "
+            f"when reached, as D4RL made maze2d. Action noise std {action_noise}, seed {seed}."
+        ),
+    )
+    seconds = time.perf_counter() - start
+    returns_np = np.asarray(returns)
+    card = {
+        "dataset_id": dataset_id,
+        "env": pointmaze.MAZES[maze],
+        "reward_type": reward_type,
+        "episodes": len(episodes),
+        "steps": steps,
+        "episode_steps": episode_steps,
+        "action_noise": action_noise,
+        "seed": seed,
+        "return_mean": float(returns_np.mean()),
+        "return_std": float(returns_np.std()),
+        "return_min": float(returns_np.min()),
+        "return_max": float(returns_np.max()),
+        "goals_reached": int(sum(goals)),
+        # every episode ends with one goal still pending
+        "goal_success_rate": float(sum(goals) / (sum(goals) + len(episodes))),
+        **refs,
+        "eval_episode_steps": pointmaze.EVAL_EPISODE_STEPS[maze],
+        "generation_seconds": round(seconds, 1),
+    }
+    (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
+    return card
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="tdp-generate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    names = [f"pointmaze-{m}" for m in pointmaze.MAZES]
+    names += [f"{env}-{kind}" for env in locomotion.ENVS for kind in locomotion.KINDS]
+    parser.add_argument("name", choices=names)
+    parser.add_argument("--reward", choices=["dense", "sparse"], default="dense")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="total environment steps (default: 1M for mazes, 200k for locomotion)")
+    parser.add_argument("--episode-steps", type=int, default=1000)
+    parser.add_argument("--action-noise", type=float, default=0.1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dataset-id", default=None)
+    parser.add_argument("--overwrite", action="store_true")
+    parser.add_argument("--card", type=Path, default=None, help="also write the card to this file")
+    args = parser.parse_args(argv)
+    family, kind = args.name.split("-", 1)
+    if family == "pointmaze":
+        card = generate_pointmaze(
+            kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite
+        )
+    else:
+        card = locomotion.generate_locomotion(family, kind, args.steps or 200_000, args.seed, args.dataset_id, args.overwrite)
+    text = json.dumps(card, indent=2)
+    print(text)
+    if args.card:
+        args.card.parent.mkdir(parents=True, exist_ok=True)
+        args.card.write_text(text + "\n")
+    return card
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""One guided reverse-diffusion step for plans whose positions sit at different noise levels."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from torchrl_tdp.diffusion.schedule import DiffusionSchedule
+
+Network = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+"""A network ``(x [B, T, D], levels [B, T]) -> output``."""
+
+
+@dataclass
+class GuideConfig:
+    """Value-gradient guidance as in Diffuser's ``n_step_guided_p_sample``.
+
+    ``x <- x + scale * var_l * grad_x J(x, l)`` repeated ``n_guide_steps`` times before the
+    denoising step (``var_l`` the posterior variance when ``scale_grad_by_std``). Positions at
+    ``level <= t_stopgrad`` get no gradient (Diffuser's ``t < t_stopgrad`` with 0-based ``t``).
+    """
+
+    scale: float = 0.1
+    n_guide_steps: int = 2
+    t_stopgrad: int = 2
+    scale_grad_by_std: bool = True
+
+
+def value_and_grad(value_fn: Network, x: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J(x, levels)`` as ``[B]`` and its gradient with respect to ``x`` (``[B, T, D]``).
+
+    Works inside ``torch.no_grad()`` and ``torch.inference_mode()`` (as TorchRL's evaluation
+    hooks call policies): gradients are computed on fresh copies of the inputs.
+    """
+    with torch.inference_mode(False), torch.enable_grad():
+        x = x.clone().requires_grad_(True)
+        values = value_fn(x, levels.clone()).reshape(x.shape[0])
+        (grad,) = torch.autograd.grad(values.sum(), x)
+    return values.detach(), grad
+
+
+def reverse_step(
+    denoiser: Network,
+    schedule: DiffusionSchedule,
+    x: torch.Tensor,
+    levels: torch.Tensor,
+    next_levels: torch.Tensor,
+    *,
+    condition: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    value_fn: Network | None = None,
+    guide: GuideConfig | None = None,
+    sampler: str = "ddpm",
+    eta: float = 0.0,
+    prediction: str = "epsilon",
+    clip_denoised: float | None = None,
+    generator: torch.Generator | None = None,
+    validate: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Move every position of ``x [B, T, D]`` from ``levels`` to ``next_levels`` (``[T]`` or
+    ``[B, T]``), with one denoiser call. Returns ``(x_next, values)``: ``values [B]`` is ``J``
+    at the last guidance step (what Diffuser ranks its samples by), ``None`` without guidance.
+
+    ``sampler="ddpm"`` samples the posterior ``q(x_{l'} | x_l, x0_hat)`` (any jump ``l - l'``);
+    ``"ddim"`` takes the DDIM update with noise scale ``eta``. Positions whose level does not
+    change are returned untouched. ``condition`` (e.g. first-state inpainting) is applied after
+    each guidance step and after the update. ``validate=False`` skips the level checks (host
+    syncs) for schedules known to be valid.
+    """
+    condition = condition or (lambda z: z)
+    batch_shape = x.shape[:-1]
+    levels = levels.expand(batch_shape)
+    next_levels = next_levels.expand(batch_shape)
+    moving = (next_levels < levels).unsqueeze(-1)
+    _, post_var = schedule.posterior(x, x, levels, next_levels, validate)
+    values = None
+    if guide is not None and value_fn is not None and guide.n_guide_steps > 0:
+        guided = moving & (levels > guide.t_stopgrad).unsqueeze(-1)
+        for _ in range(guide.n_guide_steps):
+            values, grad = value_and_grad(value_fn, x, levels)
+            if guide.scale_grad_by_std:
+                grad = post_var * grad
+            x = condition(x + guide.scale * grad * guided)
+    with torch.no_grad():
+        out = denoiser(x, levels)
+    if prediction == "epsilon":
+        x0 = schedule.predict_x0(x, levels, out, validate)
+    elif prediction == "x0":
+        x0 = out
+    else:
+        raise ValueError(f"unknown prediction {prediction!r}: expected 'epsilon' or 'x0'")
+    if clip_denoised is not None:
+        x0 = x0.clamp(-clip_denoised, clip_denoised)
+    noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    if sampler == "ddpm":
+        mean, var = schedule.posterior(x0, x, levels, next_levels, validate)
+        x_next = mean + var.sqrt() * noise
+    elif sampler == "ddim":
+        eps = schedule.predict_eps(x, levels, x0, validate)
+        abar_next = schedule.alphas_cumprod[next_levels].unsqueeze(-1)
+        sigma2 = eta**2 * post_var
+        x_next = abar_next.sqrt() * x0 + (1 - abar_next - sigma2).clamp(min=0).sqrt() * eps
+        x_next = x_next + sigma2.sqrt() * noise
+    else:
+        raise ValueError(f"unknown sampler {sampler!r}: expected 'ddpm' or 'ddim'")
+    return condition(torch.where(moving, x_next, x)), values
+
+
+def condition_first_state(x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """Inpaint the observed state: ``x[..., 0, :obs_dim] = state`` (``state: [B, obs_dim]``)."""
+    x = x.clone()
+    x[..., 0, : state.shape[-1]] = state
+    return x

@@ -1,0 +1,14 @@
+"""Environment builders, transforms and normalized scores."""
+from torchrl_tdp.envs.builders import env_from_spec, make_base_env, make_env
+from torchrl_tdp.envs.scores import D4RL_REF_SCORES, d4rl_ref_scores, normalized_score
+from torchrl_tdp.envs.transforms import PreviousReward
+
+__all__ = [
+    "D4RL_REF_SCORES",
+    "PreviousReward",
+    "d4rl_ref_scores",
+    "env_from_spec",
+    "make_base_env",
+    "make_env",
+    "normalized_score",
+]

@@ -1,0 +1,71 @@
+"""TorchRL environments for evaluating planners on what a dataset was collected in."""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    GymEnv,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
+
+
+
+def _register_robotics() -> None:
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+
+
+def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
+                  observation_keys: tuple[str, ...] = ("observation", "desired_goal")) -> TransformedEnv:
+    """``GymEnv(env_id, **env_kwargs)`` with float32 data, dict observations concatenated (in
+    ``observation_keys`` order, as the dataset loader does) into ``observation``, ``is_init``,
+    ``step_count`` and ``episode_reward``."""
+    if env_id.startswith("PointMaze") or env_id.startswith("FrankaKitchen"):
+        _register_robotics()
+    env = GymEnv(env_id, **(env_kwargs or {}))
+    transforms = [DoubleToFloat()]
+    obs_keys = [k for k in observation_keys if k in env.observation_spec.keys()]
+    if "observation" in env.observation_spec.keys() and len(obs_keys) > 1:
+        transforms.append(CatTensors(obs_keys, out_key="observation", del_keys=True, sort=False))
+    transforms += [InitTracker(), StepCounter(), RewardSum()]
+    return TransformedEnv(env, Compose(*transforms))
+
+
+def make_env(
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    *,
+    num_envs: int = 1,
+    parallel: bool = False,
+    primer_from: Any | None = None,
+    observation_keys: tuple[str, ...] = ("observation", "desired_goal"),
+) -> EnvBase:
+    """One env, or ``num_envs`` in a ``SerialEnv``/``ParallelEnv`` (one batch planned together).
+
+    ``primer_from``: a planner whose primers (its state; ``previous_reward`` for TDP's value
+    criterion) are appended to the env.
+    """
+    factory: Callable[[], EnvBase] = lambda: make_base_env(env_id, env_kwargs, observation_keys)  # noqa: E731
+    env = factory() if num_envs == 1 else (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
+    if primer_from is not None:
+        env = TransformedEnv(env, primer_from.make_tensordict_primer())
+    return env
+
+
+def env_from_spec(spec: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(env_id, kwargs)`` from a Minari/gymnasium ``EnvSpec`` dict (as a dataset stores it)."""
+    kwargs = dict(spec.get("kwargs") or {})
+    if spec.get("max_episode_steps"):
+        kwargs["max_episode_steps"] = spec["max_episode_steps"]
+    return spec["id"], kwargs

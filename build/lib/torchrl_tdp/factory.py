@@ -1,0 +1,104 @@
+"""Build networks and planners from plain config mappings (hydra ``DictConfig`` or ``dict``).
+
+Model config keys: ``horizon, num_steps, kappa, dim, dim_mults, kernel_size,
+level_conditioning, prediction, value_hidden, states_only, inverse_hidden``.
+Planner config keys: ``type`` (``tdp`` | ``diffuser``) plus that class's keyword arguments and
+``guide`` (a :class:`~torchrl_tdp.diffusion.GuideConfig` mapping, or null for none).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+from torchrl.data import TensorSpec
+
+from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler
+from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
+from torchrl_tdp.planners import DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
+
+PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner}
+
+
+def resolve_device(name: str | None = "auto") -> torch.device:
+    """``"auto"`` (or ``None``): CUDA when available, else the CPU; otherwise ``torch.device(name)``."""
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} was asked for, but CUDA is not available here: use device=cpu or auto")
+    return device
+
+
+def transition_dim(model_cfg: Mapping, obs_dim: int, action_dim: int) -> int:
+    return obs_dim + (0 if model_cfg.get("states_only", False) else action_dim)
+
+
+def make_models(model_cfg: Mapping, obs_dim: int, action_dim: int) -> nn.ModuleDict:
+    """``denoiser`` and ``value`` on plans of ``transition_dim``; ``inverse_dynamics`` when states-only."""
+    d = transition_dim(model_cfg, obs_dim, action_dim)
+    common = dict(
+        num_steps=model_cfg["num_steps"], dim=model_cfg["dim"], dim_mults=tuple(model_cfg["dim_mults"]),
+        kernel_size=model_cfg.get("kernel_size", 5), level_conditioning=model_cfg.get("level_conditioning", "position"),
+    )
+    models = nn.ModuleDict({
+        "denoiser": TemporalUnet(d, **common),
+        "value": ValueNetwork(d, hidden_dim=model_cfg.get("value_hidden", 256), **common),
+    })
+    if model_cfg.get("states_only", False):
+        models["inverse_dynamics"] = InverseDynamics(obs_dim, action_dim, hidden_dim=model_cfg.get("inverse_hidden", 256))
+    return models
+
+
+def make_level_samplers(model_cfg: Mapping, loss_cfg: Mapping) -> tuple[LevelSampler, LevelSampler]:
+    """The training layouts of the denoiser and of the value guide, as the recipes' losses draw them.
+
+    ``loss_cfg`` keys: ``layout``, ``uniform_prob``, ``crop_prob``.
+    """
+    ppl = 2 if model_cfg.get("states_only", False) else 1
+    args = (model_cfg["horizon"], model_cfg["num_steps"], model_cfg["kappa"], loss_cfg["layout"],
+            loss_cfg.get("uniform_prob", 0.5), ppl, loss_cfg.get("crop_prob", 0.0))
+    return LevelSampler(*args, noisy_only=True), LevelSampler(*args, noisy_only=False)
+
+
+def make_planner(
+    planner_cfg: Mapping,
+    models: nn.ModuleDict,
+    model_cfg: Mapping,
+    obs_normalizer: Normalizer,
+    action_normalizer: Normalizer,
+    action_spec: TensorSpec | None = None,
+    loss_cfg: Mapping | None = None,
+    **overrides: Any,
+) -> DiffusionPlannerBase:
+    """A planner of ``planner_cfg['type']`` running the trained ``models``.
+
+    With ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed
+    either network a noise-level layout that training never produced.
+    """
+    options = {k: v for k, v in dict(planner_cfg).items() if k not in ("type", "guide")}
+    options.update(overrides)
+    kind = planner_cfg.get("type", "tdp")
+    if kind not in PLANNER_TYPES:
+        raise ValueError(f"unknown planner type {kind!r}: expected one of {sorted(PLANNER_TYPES)}")
+    guide_cfg = planner_cfg.get("guide", {})
+    guide = None if guide_cfg is None else GuideConfig(**dict(guide_cfg))
+    if kind == "tdp":
+        options.setdefault("kappa", model_cfg["kappa"])
+    planner = PLANNER_TYPES[kind](
+        models["denoiser"],
+        models["value"],
+        DiffusionSchedule(model_cfg["num_steps"]),
+        obs_normalizer,
+        action_normalizer,
+        horizon=model_cfg["horizon"],
+        guide=guide,
+        prediction=model_cfg.get("prediction", "epsilon"),
+        inverse_dynamics=models["inverse_dynamics"] if "inverse_dynamics" in models else None,
+        action_spec=action_spec,
+        **options,
+    )
+    if loss_cfg is not None:
+        planner.check_layouts(*make_level_samplers(model_cfg, loss_cfg))
+    return planner

@@ -1,0 +1,67 @@
+"""Load a trained checkpoint into ready-to-act planners, outside the recipes.
+
+    planner = torchrl_tdp.load_planner("runs/pointmaze_umaze-cpu/checkpoint.pt", "tdp", num_candidates=32)
+    env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner)
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+from torchrl.data import TensorSpec
+
+from torchrl_tdp.checkpoint import load_checkpoint
+from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.factory import make_models, make_planner
+from torchrl_tdp.planners import DiffusionPlannerBase
+
+
+def normalizers_from_bundle(bundle: dict) -> tuple[Normalizer, Normalizer]:
+    """The observation and action normalizers a checkpoint was trained with."""
+    norms = bundle["normalizers"]
+    return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
+
+
+def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.ModuleDict, Normalizer, Normalizer]:
+    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers."""
+    bundle = load_checkpoint(path)
+    models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
+    weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
+    try:
+        models.load_state_dict(weights)
+    except RuntimeError as err:
+        raise ValueError(f"checkpoint {path} does not match its own model config: {err}") from err
+    models.eval()
+    return (bundle, models, *normalizers_from_bundle(bundle))
+
+
+def load_planner(
+    checkpoint: str | Path,
+    planner: str = "tdp",
+    *,
+    action_spec: TensorSpec | None = None,
+    use_ema: bool = True,
+    **overrides: Any,
+) -> DiffusionPlannerBase:
+    """A ready planner on a trained checkpoint: its (EMA) networks, normalizers and the
+    settings of ``planner`` in the checkpoint's config (``tdp``, ``unguided``, ``diffuser``,
+    ``ddim``, ``warm_start``, ...), updated by ``overrides``.
+
+    The planner is checked against the layouts the model was trained on, and carries
+    ``eval_env_spec`` (the env its dataset came from), ``dataset_id`` and ``ref_scores``.
+    Pass ``action_spec`` to clip actions to the env's bounds.
+    """
+    bundle, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
+    planners = bundle["config"]["planners"]
+    if planner not in planners:
+        raise KeyError(f"checkpoint {checkpoint} configures no planner {planner!r}: it has {sorted(planners)}")
+    cfg = planners[planner]
+    if cfg.get("type") == "tdp":
+        overrides.setdefault("reward_scale", bundle["config"]["dataset"]["reward_scale"])
+    actor = make_planner(cfg, models, bundle["model_config"], obs_norm, act_norm, action_spec,
+                         loss_cfg=bundle["config"]["loss"], **overrides)
+    actor.eval_env_spec = bundle.get("eval_env_spec")
+    actor.dataset_id = bundle.get("dataset_id")
+    actor.ref_scores = tuple(bundle["ref_scores"]) if bundle.get("ref_scores") else None
+    return actor

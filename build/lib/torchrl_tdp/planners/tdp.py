@@ -1,0 +1,169 @@
+"""The Temporal Diffusion Planner: triangular initial planning, refinement, automatic replanning."""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from torchrl_tdp.diffusion import derive_kappa, plan_levels, refinement_schedule, triangular_schedule
+from torchrl_tdp.envs.transforms import PreviousReward
+from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
+
+REPLAN_CRITERIA = ("value", "state", "interval", "never")
+
+
+class TemporalDiffusionPlanner(DiffusionPlannerBase):
+    """TDP (and TDP_Inv when ``inverse_dynamics`` is given) as a stateful TensorDict actor.
+
+    Each decision refines the carried top-``m`` plans: drop the executed position, overwrite
+    the first state with the observation, duplicate to ``M`` candidates, append pure noise and
+    denoise ``kappa`` steps (``kappa`` network calls). Triangular initial planning (``K`` calls)
+    runs at episode start and whenever the replanning criterion fires. ``K == (H / ppl) * kappa``
+    is required (``kappa=None`` derives it; ``ppl`` is 2 for TDP_Inv, 1 otherwise).
+    ``triangular="full"`` plans at full length with the not-yet-appended positions held at
+    pure noise (inputs are full-length temporal layouts); ``"growing"`` grows the plan as the
+    paper describes (the model must be trained with ``crop_prob > 0``).
+
+    Candidates are ranked by ``J`` of the finished plans ``x_0(tau)`` (one value call per
+    decision, no gradient), which is also what the value criterion compares:
+
+    - ``"value"``: ``J(x_0(tau)) - r * reward_scale - gamma * J(x_0(tau_{t+1})) > threshold``
+      (the previous plan and the refined one), with ``r`` read from ``reward_key`` (add
+      :class:`~torchrl_tdp.envs.PreviousReward`);
+    - ``"state"``: ``-log N(s_plan; sqrt(abar) s_obs, (1 - abar) I) > threshold``, the planned
+      current state at its noise level against the observed one;
+    - ``"interval"``: every ``interval`` decisions;  ``"never"``: only at episode start.
+
+    ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
+    only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
+    ``("planner", "criterion")``, the replanning criterion's value (NaN where none was computed),
+    to calibrate ``threshold`` on rollouts.
+    """
+
+    diagnostic_keys = (*DIAGNOSTIC_KEYS, "criterion")
+
+    def __init__(
+        self,
+        *args,
+        kappa: int | None = None,
+        triangular: str = "full",
+        top_m: int = 8,
+        replan: str = "value",
+        threshold: float = 1.0,
+        interval: int = 10,
+        gamma: float = 0.997,
+        reward_scale: float = 1.0,
+        reward_key: NestedKey = "previous_reward",
+        positions_per_level: int | None = None,
+        **kwargs,
+    ):
+        if replan not in REPLAN_CRITERIA:
+            raise ValueError(f"unknown replanning criterion {replan!r}: expected one of {REPLAN_CRITERIA}")
+        self.replan = replan
+        self.reward_key = reward_key
+        super().__init__(*args, top_m=top_m, **kwargs)
+        if self.num_candidates % top_m:
+            raise ValueError(f"num_candidates ({self.num_candidates}) must be a multiple of top_m ({top_m})")
+        self.positions_per_level = positions_per_level or (2 if self.states_only else 1)
+        if kappa is None:
+            kappa = derive_kappa(self.horizon, self.num_steps, self.positions_per_level)
+        self.kappa = kappa
+        self.threshold = threshold
+        self.interval = interval
+        self.gamma = gamma
+        self.reward_scale = reward_scale
+        self.triangular_mode = triangular
+        args = (self.horizon, kappa, self.num_steps, self.positions_per_level)
+        self.triangular = triangular_schedule(*args, mode=triangular)
+        self.refinement = refinement_schedule(*args)
+        self.register_buffer("final_levels", plan_levels(*args), persistent=False)
+        self._state_level = max(int(self.final_levels[1]), 1) if self.horizon > 1 else 1
+
+    def _extra_in_keys(self):
+        return [self.reward_key] if self.replan == "value" else []
+
+    def _extra_primers(self) -> list:
+        return [PreviousReward(out_key=self.reward_key)] if self.replan == "value" else []
+
+    def _stages(self):
+        return [self.triangular, [self.refinement]]
+
+    def _ranks_by_final_value(self) -> bool:
+        return True
+
+    @property
+    def triangular_calls(self) -> int:
+        return sum(len(stage.steps) for stage in self.triangular)
+
+    @property
+    def refinement_calls(self) -> int:
+        return len(self.refinement.steps)
+
+    def _state_criterion(self, obs: torch.Tensor, best_plan: torch.Tensor) -> torch.Tensor:
+        """``-log p(s_plan | s_obs)`` of the planned next state (position 1 of the executed plan)."""
+        abar = self.schedule.alphas_cumprod[self._state_level]
+        planned = best_plan[:, 1, : self.obs_dim]
+        var = 1 - abar
+        sq = ((planned - abar.sqrt() * obs) ** 2).sum(-1)
+        return 0.5 * sq / var + 0.5 * self.obs_dim * math.log(2 * math.pi * float(var))
+
+    def _denoise_and_select(self, x: torch.Tensor, stages, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Top-``m`` plans ``[N, m, H, D]`` and their ``J(x_0(tau))`` ``[N, m]``, best first."""
+        x, _ = self._run_stages(x, stages, obs)
+        return self._select(x, self._values(x, self.final_levels), obs.shape[0])
+
+    def _triangular(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)
+        return self._denoise_and_select(x, self.triangular, obs)
+
+    def _refine(self, obs: torch.Tensor, plans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        n = obs.shape[0]
+        repeats = self.num_candidates // plans.shape[1]
+        x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
+        return self._denoise_and_select(x, [self.refinement], obs)
+
+    def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
+        n = obs.shape[0]
+        plans, values = state["plans"].clone(), state["plan_values"].clone()
+        last_value = state["last_value"].reshape(n)
+        steps_since = state["steps_since_replan"].reshape(n)
+        replanned = is_init.clone()
+        calls = torch.zeros(n, dtype=torch.long, device=obs.device)
+        criterion = torch.full((n,), float("nan"), device=obs.device)
+        if self.replan == "state":
+            criterion = torch.where(is_init, criterion, self._state_criterion(obs, plans[:, 0]))
+            replanned |= ~is_init & (criterion > self.threshold)
+        elif self.replan == "interval":
+            replanned |= steps_since + 1 >= self.interval
+        idx = (~replanned).nonzero().squeeze(-1)  # one host sync decides what runs
+        if idx.numel():
+            new_plans, new_values = self._refine(obs[idx], plans[idx])
+            plans[idx], values[idx] = new_plans, new_values
+            calls[idx] += self.refinement_calls
+            if self.replan == "value":
+                if self.reward_key not in tensordict.keys(include_nested=True):
+                    raise KeyError(
+                        f"the value replanning criterion needs the last reward under {self.reward_key!r}: "
+                        "add planner.make_tensordict_primer() to the env (it brings torchrl_tdp.envs.PreviousReward)"
+                    )
+                reward = tensordict.get(self.reward_key).reshape(n).to(obs)[idx]
+                if self.validate and not bool(torch.isfinite(reward).all()):
+                    raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
+                criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
+                replanned[idx] = criterion[idx] > self.threshold
+        idx = replanned.nonzero().squeeze(-1)
+        if idx.numel():
+            plans[idx], values[idx] = self._triangular(obs[idx])
+            calls[idx] += self.triangular_calls
+        action = self._act(plans[:, 0])
+        steps_since = torch.where(replanned, 0, steps_since + 1)
+        new_state = {
+            "plans": plans,
+            "plan_values": values,
+            "last_value": values[:, :1],
+            "steps_since_replan": steps_since.unsqueeze(-1),
+        }
+        diagnostics = {"replanned": replanned, "denoise_steps": calls, "value": values[:, 0], "criterion": criterion}
+        return action, new_state, diagnostics

@@ -254,3 +254,33 @@ def test_collector_runs_the_planner():
     collector.shutdown()
     assert len(batches) == 2 and batches[0].numel() == 20
     assert "denoise_steps" in batches[0]["planner"].keys()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"threshold": float("nan")}, "threshold is NaN"),
+    ({"gamma": float("nan")}, "gamma"),
+    ({"gamma": 1.5}, "gamma"),
+    ({"interval": 0}, "interval"),
+    ({"reward_scale": float("inf")}, "reward_scale"),
+    ({"kappa": 9}, "num_steps"),
+    ({"triangular": "zigzag"}, "triangular"),
+])
+def test_bad_tdp_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_tdp(**kwargs)
+
+
+def test_bad_guide_and_diffuser_settings_are_refused():
+    from torchrl_tdp.diffusion import GuideConfig
+
+    for bad, match in (({"scale": float("nan")}, "scale"), ({"scale": -1.0}, "scale"), ({"n_guide_steps": -1}, "n_guide"),
+                       ({"t_stopgrad": 1.5}, "t_stopgrad")):
+        with pytest.raises(ValueError, match=match):
+            GuideConfig(**bad)
+    with pytest.raises(ValueError, match="stride"):
+        make_diffuser(stride=K + 1)
+    with pytest.raises(ValueError, match="stride"):
+        make_diffuser(stride=0)
+    denoiser, value, _, on, an = _models()
+    with pytest.raises(ValueError, match="built for K = 8"):
+        DiffuserPlanner(denoiser.net, value.net, DiffusionSchedule(2 * K), on, an, horizon=H, num_candidates=M)

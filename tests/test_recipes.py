@@ -174,3 +174,12 @@ def test_quick_evaluation_during_training(maze_data, tmp_path, capsys):
     train_recipe.train(config(tmp_path, "train.steps=3", "train.eval_every=3", "train.eval_episodes=1",
                               "evaluate.max_steps=6"))
     assert "[train] step 3: TDP return" in capsys.readouterr().out
+
+
+def test_diverged_run_stops_and_keeps_the_last_good_checkpoint(maze_data, tmp_path):
+    cfg = config(tmp_path, "train.steps=5", "train.checkpoint_every=1", "train.lr=1e30", "train.grad_clip=1e30")
+    with pytest.raises(FloatingPointError, match="diverged at step"):
+        train_recipe.train(cfg)
+    bundle = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert bundle["step"] >= 1
+    assert all(torch.isfinite(v).all() for v in bundle["models"].values() if v.is_floating_point())

@@ -8,6 +8,7 @@ the last one (``train.resume=false`` starts afresh).
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -120,6 +121,14 @@ def train(cfg: DictConfig) -> Path:
         for name, module in models.items():
             norm = torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
             metrics[f"grad_norm_{name}"] = float(norm)
+        bad = [k for k, v in metrics.items() if (k.startswith("loss_") or k.startswith("grad_norm_")) and not math.isfinite(v)]
+        if bad:
+            last = load_checkpoint(ckpt_path)["step"] if ckpt_path.exists() else None
+            raise FloatingPointError(
+                f"training diverged at step {step + 1}: non-finite {', '.join(f'{k}={metrics[k]}' for k in bad)} "
+                f"(train.lr={cfg.train.lr}); nothing was written, the last checkpoint "
+                f"{'is step ' + str(last) if last is not None else 'does not exist'}"
+            )
         optimizer.step()
         step += 1
         window_steps += 1

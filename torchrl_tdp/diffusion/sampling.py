@@ -1,6 +1,7 @@
 """One guided reverse-diffusion step for plans whose positions sit at different noise levels."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -25,6 +26,14 @@ class GuideConfig:
     n_guide_steps: int = 2
     t_stopgrad: int = 2
     scale_grad_by_std: bool = True
+
+    def __post_init__(self):
+        if not math.isfinite(self.scale) or self.scale < 0:
+            raise ValueError(f"guide scale must be a finite number >= 0, got {self.scale}")
+        if int(self.n_guide_steps) != self.n_guide_steps or self.n_guide_steps < 0:
+            raise ValueError(f"n_guide_steps must be an integer >= 0, got {self.n_guide_steps}")
+        if int(self.t_stopgrad) != self.t_stopgrad or self.t_stopgrad < 0:
+            raise ValueError(f"t_stopgrad must be an integer >= 0, got {self.t_stopgrad}")
 
 
 def value_and_grad(value_fn: Network, x: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

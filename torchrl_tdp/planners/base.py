@@ -87,8 +87,16 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         validate: bool = True,
     ):
         super().__init__()
+        if horizon < 1 or num_candidates < 1:
+            raise ValueError(f"horizon and num_candidates must be >= 1, got horizon={horizon}, num_candidates={num_candidates}")
         if not 1 <= top_m <= num_candidates:
             raise ValueError(f"top_m must be in [1, num_candidates={num_candidates}], got {top_m}")
+        for name, net in (("denoiser", denoiser), ("value_network", value_network)):
+            net_steps = getattr(getattr(net, "encoder", None), "num_steps", None)
+            if net_steps is not None and net_steps != schedule.num_steps:
+                raise ValueError(
+                    f"the {name} was built for K = {net_steps} noise levels but the schedule has K = {schedule.num_steps}"
+                )
         self.denoiser = denoiser
         self.value_network = value_network
         self.schedule = schedule

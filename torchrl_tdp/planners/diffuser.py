@@ -25,8 +25,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
 
     def __init__(self, *args, stride: int = 1, replan_interval: int = 1, warm_start_level: int | None = None, **kwargs):
         super().__init__(*args, top_m=1, **kwargs)
-        if stride < 1:
-            raise ValueError(f"stride must be >= 1, got {stride}")
+        if not 1 <= stride <= self.num_steps:
+            raise ValueError(f"stride must be in [1, K={self.num_steps}], got {stride}")
         if replan_interval < 1:
             raise ValueError(f"replan_interval must be >= 1, got {replan_interval}")
         if warm_start_level is not None and not 1 <= warm_start_level <= self.num_steps:

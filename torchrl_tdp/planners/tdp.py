@@ -64,6 +64,14 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         self.replan = replan
         self.reward_key = reward_key
         super().__init__(*args, top_m=top_m, **kwargs)
+        if math.isnan(threshold):
+            raise ValueError("threshold is NaN: use a number (or inf to replan only at episode start)")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        if not math.isfinite(reward_scale):
+            raise ValueError(f"reward_scale must be finite, got {reward_scale}")
+        if interval < 1:
+            raise ValueError(f"interval must be >= 1, got {interval}")
         if self.num_candidates % top_m:
             raise ValueError(f"num_candidates ({self.num_candidates}) must be a multiple of top_m ({top_m})")
         self.positions_per_level = positions_per_level or (2 if self.states_only else 1)

@@ -157,3 +157,26 @@ def test_triangular_crop_is_tied_to_the_level():
         assert horizon < H
         # K = H * kappa with kappa 1: a plan of length L starts at level K - L + 1
         assert float(out["mean_level"]) == pytest.approx(K - (horizon - 1) / 2)
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    import torchrl_tdp.objectives.diffusion as diffusion_module
+    import torchrl_tdp.objectives.inverse_dynamics as inverse_module
+
+    for module in (diffusion_module, inverse_module):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+def test_inverse_dynamics_loss_reductions_and_leading_dims():
+    g = torch.Generator().manual_seed(0)
+    td = toy_segments(8, g)
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8)
+    mean = InverseDynamicsLoss(inv, OBS, ACT)(td)["loss_inverse_dynamics"]
+    torch.testing.assert_close(InverseDynamicsLoss(inv, OBS, ACT)(td.reshape(2, 4, H))["loss_inverse_dynamics"], mean)
+    per_pair = InverseDynamicsLoss(inv, OBS, ACT, reduction="none")(td.reshape(2, 4, H))["loss_inverse_dynamics"]
+    assert per_pair.shape == (2, 4, H - 1, ACT)
+    valid = (td["mask"][:, :-1] & td["mask"][:, 1:]).reshape(2, 4, H - 1)
+    torch.testing.assert_close(per_pair.sum() / valid.sum(), mean)

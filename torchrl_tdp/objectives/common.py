@@ -6,6 +6,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 COLLECTOR_MASK = ("collector", "mask")  # written by torchrl's SliceSampler(pad_output=True)
+REDUCTIONS = ("mean", "sum", "none")
 
 
 def get_checked(

@@ -11,10 +11,9 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_tdp.diffusion import LAYOUTS, DiffusionSchedule, LevelSampler, derive_kappa
-from torchrl_tdp.objectives.common import get_checked, segment_mask
+from torchrl_tdp.objectives.common import REDUCTIONS, get_checked, segment_mask
 
 PREDICTIONS = ("epsilon", "x0")
-REDUCTIONS = ("mean", "sum", "none")
 
 
 class _PlanLoss(LossModule):
@@ -146,6 +145,8 @@ class TemporalDiffusionLoss(_PlanLoss):
         validate: check every batch for NaN/inf (one host sync per entry).
 
     Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
         >>> from torchrl_tdp.modules import TemporalUnet
         >>> loss = TemporalDiffusionLoss(TemporalUnet(3, 8, dim=8, dim_mults=(1, 2)), 8, obs_dim=2, action_dim=1)
         >>> batch = TensorDict({"observation": torch.randn(4, 8, 2), "action": torch.randn(4, 8, 1)}, [4, 8])

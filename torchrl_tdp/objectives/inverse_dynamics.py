@@ -4,11 +4,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_tdp.objectives.common import get_checked, segment_mask
+from torchrl_tdp.objectives.common import REDUCTIONS, get_checked, segment_mask
 
 
 class InverseDynamicsLoss(LossModule):
@@ -17,8 +18,18 @@ class InverseDynamicsLoss(LossModule):
     Args:
         inverse_dynamics: module ``(s [N, obs], s_next [N, obs]) -> a [N, act]``.
         obs_dim, action_dim: sizes of ``observation`` and ``action``.
+        reduction: ``"mean"`` over valid pairs, ``"sum"``, or ``"none"`` (``[*B, H - 1, act]``,
+            zero on invalid pairs).
+        validate: check every batch for NaN/inf (one host sync per entry).
 
-    Returns ``loss_inverse_dynamics``.
+    Returns ``loss_inverse_dynamics``. Segments may have any leading batch shape ``[*B, H]``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import InverseDynamics
+        >>> loss = InverseDynamicsLoss(InverseDynamics(2, 1, hidden_dim=8), obs_dim=2, action_dim=1)
+        >>> loss(observation=torch.randn(4, 8, 2), action=torch.randn(4, 8, 1)).shape
+        torch.Size([])
     """
 
     @dataclass
@@ -32,26 +43,38 @@ class InverseDynamicsLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_inverse_dynamics"]
 
-    def __init__(self, inverse_dynamics: nn.Module, obs_dim: int, action_dim: int):
+    def __init__(
+        self, inverse_dynamics: nn.Module, obs_dim: int, action_dim: int, *, reduction: str | None = None,
+        validate: bool = True,
+    ):
         super().__init__()
         self.inverse_dynamics = inverse_dynamics
         self.obs_dim = obs_dim
         self.action_dim = action_dim
+        self.reduction = reduction or "mean"
+        if self.reduction not in REDUCTIONS:
+            raise ValueError(f"unknown reduction {reduction!r}: expected one of {REDUCTIONS}")
+        self.validate = validate
 
     @property
     def in_keys(self):
         keys = self.tensor_keys
         return [keys.observation, keys.action, keys.mask]
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3)
-        act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3)
-        if obs.shape[1] < 2:
+        obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3,
+                          finite=self.validate)
+        act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3, finite=self.validate)
+        if obs.shape[-2] < 2:
             raise ValueError("inverse dynamics needs segments of at least 2 steps")
-        mask = segment_mask(tensordict, keys.mask, obs.shape[:2])
-        pair_valid = (mask[:, :-1] & mask[:, 1:]).unsqueeze(-1).float()
-        pred = self.inverse_dynamics(obs[:, :-1], obs[:, 1:])
-        sq_err = ((pred - act[:, :-1]) ** 2) * pair_valid
-        loss = sq_err.sum() / (pair_valid.sum() * self.action_dim).clamp(min=1.0)
+        mask = segment_mask(tensordict, keys.mask, obs.shape[:-1])
+        pair_valid = (mask[..., :-1] & mask[..., 1:]).unsqueeze(-1).float()
+        pred = self.inverse_dynamics(obs[..., :-1, :], obs[..., 1:, :])
+        sq_err = ((pred - act[..., :-1, :]) ** 2) * pair_valid
+        if self.reduction == "mean":
+            loss = sq_err.sum() / (pair_valid.sum() * self.action_dim).clamp(min=1.0)
+        else:
+            loss = self._reduce_loss(sq_err)
         return TensorDict({"loss_inverse_dynamics": loss}, batch_size=[])

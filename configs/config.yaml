@@ -37,6 +37,7 @@ train:
   eval_every: 0           # >0: quick TDP evaluation every N steps
   eval_episodes: 2
   resume: true
+  allow_other_dataset: false   # true: resume a checkpoint on another dataset (fine-tuning)
   threads: 2
 
 # every planner runs the same trained model; evaluate.planners picks which to run

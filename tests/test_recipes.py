@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import demo as demo_recipe  # noqa: E402
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
-from utils import make_eval_env, make_planners  # noqa: E402
+from utils import RunLock, make_eval_env, make_planners  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
@@ -183,3 +184,60 @@ def test_diverged_run_stops_and_keeps_the_last_good_checkpoint(maze_data, tmp_pa
     bundle = load_checkpoint(tmp_path / "checkpoint.pt")
     assert bundle["step"] >= 1
     assert all(torch.isfinite(v).all() for v in bundle["models"].values() if v.is_floating_point())
+
+
+def test_flipped_bytes_in_a_checkpoint_are_refused(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    bundle = {"step": 1, "config": {}, "obs_dim": 1, "action_dim": 1, "models": {"w": torch.arange(4096.0)},
+              "normalizers": {}}
+    save_checkpoint(path, bundle)
+    raw = bytearray(path.read_bytes())
+    # flip bytes inside the stored weights (the tensor data sits in the middle of the zip archive)
+    start = raw.find(torch.arange(4096.0)[1000:1001].numpy().tobytes())
+    assert start > 0
+    raw[start : start + 64] = bytes(b ^ 0xFF for b in raw[start : start + 64])
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="corrupted"):
+        load_checkpoint(path)
+
+
+def test_resume_refuses_another_dataset_and_applies_new_optimizer_settings(maze_data, tmp_path, capsys):
+    run = tmp_path / "run"
+    train_recipe.train(config(run, "train.steps=2"))
+    other = tmp_path / "other"
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MINARI_DATASETS_PATH", str(other))
+    generate_pointmaze("umaze", total_steps=600, episode_steps=200, ref_episodes=1, progress=False, seed=3)
+    with pytest.raises(ValueError, match="fingerprint"):
+        train_recipe.train(config(run, "train.steps=4"))
+    mp.undo()
+    ckpt = train_recipe.train(config(run, "train.steps=4", "train.lr=0.123"))
+    assert "resuming with train.lr=0.123" in capsys.readouterr().out
+    bundle = load_checkpoint(ckpt)
+    assert bundle["config"]["train"]["lr"] == 0.123
+    assert all(g["lr"] == 0.123 for g in bundle["optimizer"]["param_groups"])
+
+
+def test_misspelled_dataset_is_not_replaced_by_the_tasks_generator(maze_data, tmp_path):
+    with pytest.raises(FileNotFoundError):
+        train_recipe.train(config(tmp_path, "train.steps=2", "dataset.spec=minari:does/not/exist-v0"))
+
+
+def test_a_second_run_into_one_run_dir_is_refused(tmp_path):
+    with RunLock(tmp_path):
+        with pytest.raises(RuntimeError, match="in use by another run"):
+            with RunLock(tmp_path):
+                pass
+    (tmp_path / ".lock").write_text("999999999")  # a dead process's lock is stale
+    with RunLock(tmp_path):
+        assert (tmp_path / ".lock").read_text() == str(os.getpid())
+    assert not (tmp_path / ".lock").exists()
+
+
+def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
+    cfg = config(tmp_path, "train.steps=2")
+    train_recipe.train(cfg)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(PermissionError, match="not writable"):
+        evaluate_recipe.evaluate(config(tmp_path, f"evaluate.out_dir={blocker}/eval"))

@@ -1,11 +1,15 @@
 """Training checkpoints: one bundle (weights, EMA, optimizer, normalizers, config, step, versions).
 
 Written atomically (a temporary file renamed over the target), so a killed run never leaves a
-half-written "latest" checkpoint; read with ``torch.load(weights_only=True)``.
+half-written "latest" checkpoint; read with ``torch.load(weights_only=True)``. Each bundle carries
+a sha256 of its content (every tensor's bytes and every value, by key), checked on load, so a
+file with flipped bytes is refused rather than run.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import warnings
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -26,6 +30,28 @@ def library_versions() -> dict[str, str]:
             "torchrl_tdp": torchrl_tdp.__version__}
 
 
+def content_digest(obj: Any) -> str:
+    """sha256 of a bundle's content: tensors by dtype, shape and bytes; other values by ``repr``."""
+    digest = hashlib.sha256()
+
+    def visit(value: Any, key: str) -> None:
+        if isinstance(value, dict):
+            for k in sorted(value, key=str):
+                visit(value[k], f"{key}/{k}")
+        elif isinstance(value, (list, tuple)):
+            for i, item in enumerate(value):
+                visit(item, f"{key}[{i}]")
+        elif isinstance(value, torch.Tensor):
+            t = value.detach().cpu().contiguous().reshape(-1)
+            digest.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
+            digest.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        else:
+            digest.update(f"{key}|{value!r}|".encode())
+
+    visit(obj, "")
+    return digest.hexdigest()
+
+
 def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
     """Atomically write ``bundle`` (plain containers of tensors and primitives) to ``path``."""
     path = Path(path)
@@ -34,6 +60,7 @@ def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
         raise KeyError(f"checkpoint bundle is missing {missing}")
     path.parent.mkdir(parents=True, exist_ok=True)
     bundle = {"format": FORMAT, "versions": library_versions(), **bundle}
+    bundle["sha256"] = content_digest(bundle)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -61,6 +88,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     missing = [k for k in REQUIRED if k not in bundle]
     if missing:
         raise ValueError(f"checkpoint {path} is incomplete: missing {missing}")
+    expected = bundle.pop("sha256", None)
+    if expected is None:
+        warnings.warn(f"checkpoint {path} has no checksum (written before torchrl_tdp checked them): not verified")
+    elif content_digest(bundle) != expected:
+        raise ValueError(f"checkpoint {path} is corrupted: its content does not match its sha256")
     return bundle
 
 

@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from utils import close_logger, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
+from utils import check_writable, close_logger, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
 
 from torchrl_tdp.evaluation import evaluate_planner, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
@@ -65,7 +65,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     torch.set_num_threads(cfg.train.threads)
     seed_everything(cfg.seed)
     out_dir = Path(cfg.evaluate.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable(out_dir)  # before any rollout, not after all of them
     bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
     probe = make_eval_env(bundle, num_envs=1)
     action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
@@ -75,6 +75,12 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
     is_maze = spec["id"].startswith("PointMaze")
     results, curves, snapshots = {}, {}, {}
+
+    def write_results() -> None:
+        (out_dir / "results.json").write_text(json.dumps(
+            {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"], "step": bundle["step"],
+             "max_steps": max_steps, "results": results}, indent=2))
+
     for name, planner in planners.items():
         start = time.perf_counter()
         env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
@@ -88,12 +94,10 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
             snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
         result["seconds"] = time.perf_counter() - start
         results[name] = result
+        write_results()  # each planner's result lands as soon as it exists
         print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
               f"({result['seconds']:.0f}s)")
     table = format_table(results)
-    (out_dir / "results.json").write_text(json.dumps(
-        {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"], "step": bundle["step"],
-         "max_steps": max_steps, "results": results}, indent=2))
     (out_dir / "table.md").write_text(table + "\n")
     plots = [plot_returns(out_dir / "returns.png", curves)]
     if is_maze:

@@ -21,7 +21,10 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    RunLock,
+    apply_optimizer_settings,
     close_logger,
+    dataset_fingerprint,
     make_dataset,
     make_ema,
     make_eval_env,
@@ -45,13 +48,21 @@ def _normalizer_state(norm) -> dict:
 
 
 def train(cfg: DictConfig) -> Path:
-    """Run (or resume) training; returns the checkpoint path."""
+    """Run (or resume) training; returns the checkpoint path. One run per ``run_dir`` at a time."""
+    with RunLock(Path(cfg.run_dir)):
+        return _train(cfg)
+
+
+def _train(cfg: DictConfig) -> Path:
     torch.set_num_threads(cfg.train.threads)
     seed_everything(cfg.seed)
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / "checkpoint.pt"
+    for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp"):  # left by a killed write
+        stale.unlink(missing_ok=True)
     stage = time.perf_counter()
     data = make_offline_data(cfg, generate_missing=cfg.task.get("generate") is not None)
+    fingerprint = dataset_fingerprint(data)
     dataset = make_dataset(cfg, data)
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
           f"({time.perf_counter() - stage:.1f}s)")
@@ -70,9 +81,18 @@ def train(cfg: DictConfig) -> Path:
                 f"checkpoint {ckpt_path} was trained with model config {bundle['model_config']}, "
                 f"not {model_config(cfg)}: use another run_dir or train.resume=false"
             )
+        trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
+        if trained_on != (data.dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
+            raise ValueError(
+                f"checkpoint {ckpt_path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), not on "
+                f"{data.dataset_id} (fingerprint {fingerprint}): use another run_dir, or train.allow_other_dataset=true "
+                "to fine-tune on it"
+            )
         models.load_state_dict(bundle["models"])
         ema.load_state_dict(bundle["ema_state"])
         optimizer.load_state_dict(bundle["optimizer"])
+        for key, (old, new) in apply_optimizer_settings(cfg, optimizer).items():
+            print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {bundle['step']})")
         torch.set_rng_state(bundle["rng_state"])
         if device.type == "cuda" and bundle.get("cuda_rng_state") is not None:
             torch.cuda.set_rng_state(bundle["cuda_rng_state"], device)
@@ -98,6 +118,7 @@ def train(cfg: DictConfig) -> Path:
             "normalizers": {"observation": _normalizer_state(dataset.obs_normalizer),
                             "action": _normalizer_state(dataset.action_normalizer)},
             "dataset_id": data.dataset_id,
+            "dataset_fingerprint": fingerprint,
             "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
             "eval_env_spec": data.eval_env_spec,
             "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,

@@ -1,6 +1,8 @@
 """``make_*`` builders of the TDP recipes (torchrl sota-implementations style)."""
 from __future__ import annotations
 
+import hashlib
+import os
 import random
 import subprocess
 import sys
@@ -37,11 +39,12 @@ def model_config(cfg: DictConfig) -> dict[str, Any]:
 
 
 def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> OfflineData:
-    """Load ``cfg.dataset.spec``; with ``generate_missing``, make the task's dataset first."""
+    """Load ``cfg.dataset.spec``; with ``generate_missing``, make the task's own dataset first
+    (only when the spec is that dataset: a misspelled or foreign id fails with its own error)."""
     try:
         return load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
     except FileNotFoundError:
-        if not (generate_missing and cfg.task.get("generate")):
+        if not (generate_missing and cfg.task.get("generate") and cfg.dataset.spec == cfg.task.dataset):
             raise
     subprocess.run([sys.executable, "-m", "torchrl_tdp.data.generate", *cfg.task.generate], check=True)
     return load_offline_data(cfg.dataset.spec)
@@ -71,8 +74,91 @@ def make_losses(cfg: DictConfig, models: nn.ModuleDict, obs_dim: int, action_dim
     return losses
 
 
+OPTIMIZER_KEYS = ("lr", "weight_decay")
+
+
 def make_optimizer(cfg: DictConfig, models: nn.Module) -> torch.optim.Optimizer:
     return torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+
+
+def apply_optimizer_settings(cfg: DictConfig, optimizer: torch.optim.Optimizer) -> dict[str, tuple[float, float]]:
+    """After loading a resumed optimizer's state, use this run's ``train.lr`` / ``weight_decay``
+    (so the config the checkpoint records is what trained it); returns what changed."""
+    changed = {}
+    for key in OPTIMIZER_KEYS:
+        new = float(cfg.train[key])
+        for group in optimizer.param_groups:
+            if group[key] != new:
+                changed[key] = (group[key], new)
+                group[key] = new
+    return changed
+
+
+def check_writable(out_dir: Path) -> None:
+    """Create ``out_dir`` and prove a file can be written there, or fail now with a clear error."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".write_probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise PermissionError(f"evaluate.out_dir {out_dir} is not writable ({err}): choose another out_dir") from err
+
+
+def dataset_fingerprint(data: OfflineData) -> str:
+    """A short hash of a dataset's content (sizes and per-key sums), to tell datasets apart."""
+    t = data.transitions
+    digest = hashlib.sha256(f"{data.dataset_id}|{t.numel()}|{data.num_episodes}".encode())
+    for key in ("observation", "action", ("next", "reward")):
+        values = t.get(key).double()
+        digest.update(f"{key}|{float(values.sum()):.10e}|{float((values ** 2).sum()):.10e}".encode())
+    return digest.hexdigest()[:16]
+
+
+class RunLock:
+    """``run_dir/.lock`` held for the life of a run: a second run into the same ``run_dir``
+    is refused while the first one's process is alive (a stale lock is taken over)."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+
+    def __enter__(self) -> "RunLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                pid = self._holder()
+                if pid is not None and _alive(pid):
+                    raise RuntimeError(
+                        f"{self.path.parent} is in use by another run (pid {pid}): wait for it or use another run_dir"
+                    ) from None
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(str(os.getpid()))
+            return self
+        raise RuntimeError(f"could not take the lock {self.path}")
+
+    def _holder(self) -> int | None:
+        try:
+            return int(self.path.read_text().strip() or "x")
+        except (OSError, ValueError):
+            return None
+
+    def __exit__(self, *exc) -> None:
+        if self._holder() == os.getpid():
+            self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def make_ema(cfg: DictConfig, models: nn.Module) -> AveragedModel:

@@ -142,3 +142,38 @@ def test_bad_specs_and_missing_data(minari_root, monkeypatch):
 def test_normalized_score():
     data = OfflineData(TensorDict({}, []), "x", 10.0, 110.0)
     assert data.normalized_score(60.0) == pytest.approx(50.0)
+
+
+def test_failed_or_killed_overwrite_keeps_the_old_dataset(small_umaze, minari_root, monkeypatch):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torchrl_tdp.data.pointmaze as pointmaze
+
+    before = load_offline_data("minari:tdp/pointmaze/umaze-dense-v0").transitions["observation"].clone()
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    with monkeypatch.context() as patched, pytest.raises(OSError, match="disk full"):
+        patched.setattr(pointmaze, "reference_scores", broken)
+        generate_pointmaze("umaze", total_steps=600, episode_steps=300, ref_episodes=1, progress=False, overwrite=True, seed=5)
+    assert torch.equal(load_offline_data("minari:tdp/pointmaze/umaze-dense-v0").transitions["observation"], before)
+    # a real kill -9 halfway through a regeneration
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_tdp.data.generate", "pointmaze-umaze", "--steps", "400000",
+                             "--overwrite", "--seed", "7"], env={**os.environ, "MINARI_DATASETS_PATH": str(minari_root)},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(minari_root.glob(".staging-*")):
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert torch.equal(load_offline_data("minari:tdp/pointmaze/umaze-dense-v0").transitions["observation"], before)
+    # the next generation clears what the killed one left and replaces the dataset
+    generate_pointmaze("umaze", total_steps=600, episode_steps=300, ref_episodes=1, progress=False, overwrite=True, seed=5)
+    assert load_offline_data("minari:tdp/pointmaze/umaze-dense-v0").transitions.numel() == 600
+    assert not list(minari_root.glob(".staging-*"))

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from torchrl_tdp.data import locomotion, pointmaze
-from torchrl_tdp.data.offline import fresh_dataset_path
+from torchrl_tdp.data.offline import staged_dataset
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
@@ -45,63 +45,63 @@ def generate_pointmaze(
 
     dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type)
     total_steps = total_steps or DEFAULT_STEPS[maze]
-    path = fresh_dataset_path(dataset_id, overwrite)
-    start = time.perf_counter()
-    env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
-    controller = pointmaze.WaypointController.for_env(env, action_noise=action_noise)
-    rng = np.random.default_rng(seed)
-    episodes, goals, returns = [], [], []
-    steps = 0
-    with tqdm(total=total_steps, desc=f"pointmaze-{maze}", unit="step", disable=not progress) as bar:
-        while steps < total_steps:
-            length = min(episode_steps, total_steps - steps)
-            buffers, reached = pointmaze.collect_episode(env, controller, length, seed + len(episodes), rng)
-            episodes.append(EpisodeBuffer(id=len(episodes), seed=seed + len(episodes), **buffers))
-            goals.append(reached)
-            returns.append(float(buffers["rewards"].sum()))
-            n = len(buffers["actions"])
-            steps += n
-            bar.update(n)
-    refs = pointmaze.reference_scores(maze, reward_type, episodes=ref_episodes, seed=seed + 10_000)
-    eval_env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=False)
-    minari.create_dataset_from_buffers(
-        dataset_id=dataset_id,
-        buffer=episodes,
-        env=env,
-        eval_env=eval_env.spec,
-        algorithm_name="WaypointController (BFS on the maze grid + PD control)",
-        author="torchrl_tdp",
-        code_permalink="torchrl_tdp/data/generate.py",
-        ref_min_score=refs["ref_min_score"],
-        ref_max_score=refs["ref_max_score"],
-        description=(
-            f"PointMaze {maze} ({reward_type} reward) driven by a waypoint controller to goals drawn anew "
-            f"when reached, as D4RL made maze2d. Action noise std {action_noise}, seed {seed}."
-        ),
-    )
-    seconds = time.perf_counter() - start
-    returns_np = np.asarray(returns)
-    card = {
-        "dataset_id": dataset_id,
-        "env": pointmaze.MAZES[maze],
-        "reward_type": reward_type,
-        "episodes": len(episodes),
-        "steps": steps,
-        "episode_steps": episode_steps,
-        "action_noise": action_noise,
-        "seed": seed,
-        "return_mean": float(returns_np.mean()),
-        "return_std": float(returns_np.std()),
-        "return_min": float(returns_np.min()),
-        "return_max": float(returns_np.max()),
-        "goals_reached": int(sum(goals)),
-        # every episode ends with one goal still pending
-        "goal_success_rate": float(sum(goals) / (sum(goals) + len(episodes))),
-        **refs,
-        "eval_episode_steps": pointmaze.EVAL_EPISODE_STEPS[maze],
-        "generation_seconds": round(seconds, 1),
-    }
-    (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
+    with staged_dataset(dataset_id, overwrite) as path:
+        start = time.perf_counter()
+        env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
+        controller = pointmaze.WaypointController.for_env(env, action_noise=action_noise)
+        rng = np.random.default_rng(seed)
+        episodes, goals, returns = [], [], []
+        steps = 0
+        with tqdm(total=total_steps, desc=f"pointmaze-{maze}", unit="step", disable=not progress) as bar:
+            while steps < total_steps:
+                length = min(episode_steps, total_steps - steps)
+                buffers, reached = pointmaze.collect_episode(env, controller, length, seed + len(episodes), rng)
+                episodes.append(EpisodeBuffer(id=len(episodes), seed=seed + len(episodes), **buffers))
+                goals.append(reached)
+                returns.append(float(buffers["rewards"].sum()))
+                n = len(buffers["actions"])
+                steps += n
+                bar.update(n)
+        refs = pointmaze.reference_scores(maze, reward_type, episodes=ref_episodes, seed=seed + 10_000)
+        eval_env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=False)
+        minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=episodes,
+            env=env,
+            eval_env=eval_env.spec,
+            algorithm_name="WaypointController (BFS on the maze grid + PD control)",
+            author="torchrl_tdp",
+            code_permalink="torchrl_tdp/data/generate.py",
+            ref_min_score=refs["ref_min_score"],
+            ref_max_score=refs["ref_max_score"],
+            description=(
+                f"PointMaze {maze} ({reward_type} reward) driven by a waypoint controller to goals drawn anew "
+                f"when reached, as D4RL made maze2d. Action noise std {action_noise}, seed {seed}."
+            ),
+        )
+        seconds = time.perf_counter() - start
+        returns_np = np.asarray(returns)
+        card = {
+            "dataset_id": dataset_id,
+            "env": pointmaze.MAZES[maze],
+            "reward_type": reward_type,
+            "episodes": len(episodes),
+            "steps": steps,
+            "episode_steps": episode_steps,
+            "action_noise": action_noise,
+            "seed": seed,
+            "return_mean": float(returns_np.mean()),
+            "return_std": float(returns_np.std()),
+            "return_min": float(returns_np.min()),
+            "return_max": float(returns_np.max()),
+            "goals_reached": int(sum(goals)),
+            # every episode ends with one goal still pending
+            "goal_success_rate": float(sum(goals) / (sum(goals) + len(episodes))),
+            **refs,
+            "eval_episode_steps": pointmaze.EVAL_EPISODE_STEPS[maze],
+            "generation_seconds": round(seconds, 1),
+        }
+        (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
     return card
 
 

@@ -15,7 +15,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_tdp.data.behavior import load_behavior_policy, make_behavior_env
-from torchrl_tdp.data.offline import fresh_dataset_path
+from torchrl_tdp.data.offline import staged_dataset
 from torchrl_tdp.envs.scores import D4RL_REF_SCORES
 
 ENVS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
@@ -101,29 +101,29 @@ def generate_locomotion(env_name: str, kind: str, total_steps: int = 200_000, se
     if env_name not in ENVS or kind not in KINDS:
         raise ValueError(f"unknown locomotion dataset {env_name}-{kind}: envs {sorted(ENVS)}, kinds {KINDS}")
     dataset_id = dataset_id or f"tdp/{env_name}/{kind}-v0"
-    path = fresh_dataset_path(dataset_id, overwrite)
-    start = time.perf_counter()
-    episodes = collect(env_name, kind, total_steps, seed, progress, policies_dir)
-    ref_min, ref_max = D4RL_REF_SCORES[env_name]
-    env = gym.make(ENVS[env_name])
-    minari.create_dataset_from_buffers(
-        dataset_id=dataset_id,
-        buffer=[EpisodeBuffer(id=i, **ep) for i, ep in enumerate(episodes)],
-        env=env, algorithm_name=f"PPO behaviour policies ({kind})", author="torchrl_tdp",
-        code_permalink="torchrl_tdp/data/locomotion.py", ref_min_score=ref_min, ref_max_score=ref_max,
-        description=f"D4RL-style {kind} data on {ENVS[env_name]}; reference scores are D4RL's v2 ones applied to v5.",
-    )
-    returns = np.asarray([ep["rewards"].sum() for ep in episodes])
-    normalized = 100 * (returns - ref_min) / (ref_max - ref_min)
-    card = {
-        "dataset_id": dataset_id, "env": ENVS[env_name], "kind": kind, "seed": seed,
-        "episodes": len(episodes), "steps": int(sum(len(ep["actions"]) for ep in episodes)),
-        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-        "return_min": float(returns.min()), "return_max": float(returns.max()),
-        "normalized_mean": float(normalized.mean()), "normalized_std": float(normalized.std()),
-        "ref_min_score": ref_min, "ref_max_score": ref_max,
-        "note": "reference scores are D4RL's v2 references applied to the gymnasium v5 environment",
-        "generation_seconds": round(time.perf_counter() - start, 1),
-    }
-    (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
+    with staged_dataset(dataset_id, overwrite) as path:
+        start = time.perf_counter()
+        episodes = collect(env_name, kind, total_steps, seed, progress, policies_dir)
+        ref_min, ref_max = D4RL_REF_SCORES[env_name]
+        env = gym.make(ENVS[env_name])
+        minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=[EpisodeBuffer(id=i, **ep) for i, ep in enumerate(episodes)],
+            env=env, algorithm_name=f"PPO behaviour policies ({kind})", author="torchrl_tdp",
+            code_permalink="torchrl_tdp/data/locomotion.py", ref_min_score=ref_min, ref_max_score=ref_max,
+            description=f"D4RL-style {kind} data on {ENVS[env_name]}; reference scores are D4RL's v2 ones applied to v5.",
+        )
+        returns = np.asarray([ep["rewards"].sum() for ep in episodes])
+        normalized = 100 * (returns - ref_min) / (ref_max - ref_min)
+        card = {
+            "dataset_id": dataset_id, "env": ENVS[env_name], "kind": kind, "seed": seed,
+            "episodes": len(episodes), "steps": int(sum(len(ep["actions"]) for ep in episodes)),
+            "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+            "return_min": float(returns.min()), "return_max": float(returns.max()),
+            "normalized_mean": float(normalized.mean()), "normalized_std": float(normalized.std()),
+            "ref_min_score": ref_min, "ref_max_score": ref_max,
+            "note": "reference scores are D4RL's v2 references applied to the gymnasium v5 environment",
+            "generation_seconds": round(time.perf_counter() - start, 1),
+        }
+        (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
     return card

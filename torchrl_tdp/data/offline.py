@@ -8,8 +8,12 @@ becomes part of the observation the planner conditions on.
 from __future__ import annotations
 
 import json
+import os
 import urllib.error
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -51,18 +55,51 @@ class OfflineData:
         return normalized_score(episode_return, self.ref_min_score, self.ref_max_score)
 
 
-def fresh_dataset_path(dataset_id: str, overwrite: bool = False):
-    """The local Minari folder for a dataset about to be written (removed first with ``overwrite``)."""
+@contextmanager
+def staged_dataset(dataset_id: str, overwrite: bool = False) -> Iterator[Path]:
+    """Write a Minari dataset atomically: yields the folder to create it in (under a staging
+    root, with ``MINARI_DATASETS_PATH`` pointing there meanwhile); on success the finished
+    folder replaces any old one by renames, and on any failure or kill the old one is untouched.
+    """
     import shutil
 
     from minari.storage import get_dataset_path
 
-    path = get_dataset_path(dataset_id)
-    if path.exists():
-        if not overwrite:
-            raise FileExistsError(f"dataset {dataset_id} already exists at {path}; pass overwrite=True (--overwrite)")
-        shutil.rmtree(path)
-    return path
+    final = get_dataset_path(dataset_id)
+    if final.exists() and not overwrite:
+        raise FileExistsError(f"dataset {dataset_id} already exists at {final}; pass overwrite=True (--overwrite)")
+    root = get_dataset_path()
+    for stale in root.glob(".staging-*"):  # left by a killed generation
+        pid = stale.name.removeprefix(".staging-")
+        if not (pid.isdigit() and Path(f"/proc/{pid}").exists()):
+            shutil.rmtree(stale, ignore_errors=True)
+    staging = root / f".staging-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(staging)
+    try:
+        yield get_dataset_path(dataset_id)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+    built = staging / dataset_id
+    for meta in staging.rglob("namespace_metadata.json"):  # namespaces the real root lacks
+        target = root / meta.relative_to(staging)
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(meta, target)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    trash = final.with_name(f".{final.name}.old-{os.getpid()}")
+    if final.exists():
+        os.replace(final, trash)
+    os.replace(built, final)
+    shutil.rmtree(trash, ignore_errors=True)
+    shutil.rmtree(staging, ignore_errors=True)
 
 
 def parse_spec(spec: str) -> tuple[str, str]:

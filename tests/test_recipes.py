@@ -241,3 +241,26 @@ def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
     blocker.write_text("x")
     with pytest.raises(PermissionError, match="not writable"):
         evaluate_recipe.evaluate(config(tmp_path, f"evaluate.out_dir={blocker}/eval"))
+
+
+@pytest.mark.parametrize("override,key", [
+    ("train.steps=-5", "train.steps"), ("train.steps=abc", "train.steps"), ("train.batch_size=0", "train.batch_size"),
+    ("train.lr=nan", "train.lr"), ("train.checkpoint_every=0", "train.checkpoint_every"),
+    ("loss.uniform_prob=2", "loss.uniform_prob"), ("loss.crop_prob=-1", "loss.crop_prob"),
+    ("evaluate.num_envs=0", "evaluate.num_envs"), ("evaluate.episodes=0", "evaluate.episodes"),
+    ("profile.horizon=0", "profile.horizon"), ("profile.kappa=3", "num_steps"), ("dataset.discount=0", "dataset.discount"),
+])
+def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        train_recipe.train(config(tmp_path, override))
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("args,match", [(["--steps", "0"], "--steps"), (["--steps", "-5"], "--steps"),
+                                        (["--action-noise", "nan"], "--action-noise"), (["--episode-steps", "0"], "--episode")])
+def test_generator_refuses_odd_arguments(args, match, capsys):
+    from torchrl_tdp.data.generate import main
+
+    with pytest.raises(SystemExit):
+        main(["pointmaze-umaze", *args])
+    assert match in capsys.readouterr().err

@@ -18,7 +18,15 @@ from omegaconf import DictConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from utils import check_writable, close_logger, make_eval_env, make_logger, make_planners, seed_everything  # noqa: E402
+from utils import (  # noqa: E402
+    check_writable,
+    close_logger,
+    make_eval_env,
+    make_logger,
+    make_planners,
+    seed_everything,
+    validate_config,
+)
 
 from torchrl_tdp.evaluation import evaluate_planner, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
@@ -62,6 +70,7 @@ def _maze_snapshots(td, steps, obs_norm) -> list:
 
 
 def evaluate(cfg: DictConfig) -> dict[str, dict]:
+    validate_config(cfg)
     torch.set_num_threads(cfg.train.threads)
     seed_everything(cfg.seed)
     out_dir = Path(cfg.evaluate.out_dir)

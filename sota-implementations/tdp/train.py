@@ -35,6 +35,7 @@ from utils import (  # noqa: E402
     make_planners,
     model_config,
     seed_everything,
+    validate_config,
 )
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
@@ -54,6 +55,7 @@ def train(cfg: DictConfig) -> Path:
 
 
 def _train(cfg: DictConfig) -> Path:
+    validate_config(cfg)
     torch.set_num_threads(cfg.train.threads)
     seed_everything(cfg.seed)
     run_dir = Path(cfg.run_dir)
@@ -75,6 +77,9 @@ def _train(cfg: DictConfig) -> Path:
     step, logger_state = 0, None
     if cfg.train.resume and ckpt_path.exists():
         bundle = load_checkpoint(ckpt_path)
+        missing = [k for k in ("models", "ema_state", "optimizer", "rng_state", "model_config") if k not in bundle]
+        if missing:
+            raise ValueError(f"checkpoint {ckpt_path} cannot be resumed: it lacks {missing} (not a training checkpoint)")
         check_dimensions(bundle, obs_dim, action_dim, f"dataset {data.dataset_id}")
         if bundle["model_config"] != model_config(cfg):
             raise ValueError(

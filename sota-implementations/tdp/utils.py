@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import random
 import subprocess
@@ -19,6 +20,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
 from torchrl_tdp.data.offline import OfflineData
+from torchrl_tdp.diffusion import LAYOUTS, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
@@ -31,6 +33,47 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+
+
+def _integer(minimum: int):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum, f"an integer >= {minimum}"
+
+
+def _number(low: float, high: float, low_open: bool = False):
+    def ok(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
+            low < v if low_open else low <= v) and v <= high
+    return ok, f"a finite number in {'(' if low_open else '['}{low}, {high}]"
+
+
+CONFIG_RULES = {
+    "profile.horizon": _integer(1), "profile.num_steps": _integer(1), "profile.kappa": _integer(1),
+    "profile.dim": _integer(1), "profile.num_candidates": _integer(1), "profile.top_m": _integer(1),
+    "train.steps": _integer(1), "train.batch_size": _integer(1), "train.lr": _number(0, 1e3, low_open=True),
+    "train.weight_decay": _number(0, 1e3), "train.grad_clip": _number(0, math.inf, low_open=True),
+    "train.ema_decay": _number(0, 1), "train.ema_every": _integer(1), "train.ema_start": _integer(0),
+    "train.log_every": _integer(1), "train.checkpoint_every": _integer(1), "train.eval_every": _integer(0),
+    "train.eval_episodes": _integer(1), "train.threads": _integer(1),
+    "loss.uniform_prob": _number(0, 1), "loss.crop_prob": _number(0, 1), "loss.action_weight": _number(0, 1e6),
+    "dataset.discount": _number(0, 1, low_open=True), "dataset.reward_scale": _number(-1e9, 1e9),
+    "evaluate.episodes": _integer(1), "evaluate.num_envs": _integer(1),
+}
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Refuse out-of-range or mistyped settings before any work, naming the key, value and range."""
+    for key, (ok, expected) in CONFIG_RULES.items():
+        value = OmegaConf.select(cfg, key)
+        if not ok(value):
+            raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
+    max_steps = cfg.evaluate.max_steps
+    if max_steps is not None and not _integer(1)[0](max_steps):
+        raise ValueError(f"config evaluate.max_steps={max_steps!r} is invalid: expected null or an integer >= 1")
+    if cfg.loss.layout not in LAYOUTS:
+        raise ValueError(f"config loss.layout={cfg.loss.layout!r} is invalid: expected one of {LAYOUTS}")
+    if cfg.loss.layout != "uniform":
+        p = cfg.profile
+        check_temporal_layout(p.horizon, p.kappa, p.num_steps, 2 if p.states_only else 1)
 
 
 def model_config(cfg: DictConfig) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -44,7 +45,7 @@ def generate_pointmaze(
     from minari.data_collector import EpisodeBuffer
 
     dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type)
-    total_steps = total_steps or DEFAULT_STEPS[maze]
+    total_steps = DEFAULT_STEPS[maze] if total_steps is None else total_steps
     with staged_dataset(dataset_id, overwrite) as path:
         start = time.perf_counter()
         env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
@@ -121,13 +122,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--overwrite", action="store_true")
     parser.add_argument("--card", type=Path, default=None, help="also write the card to this file")
     args = parser.parse_args(argv)
+    if args.steps is not None and args.steps < 1:
+        parser.error(f"--steps must be >= 1 (omit it for the default), got {args.steps}")
+    if args.episode_steps < 1:
+        parser.error(f"--episode-steps must be >= 1, got {args.episode_steps}")
+    if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
+        parser.error(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
     family, kind = args.name.split("-", 1)
     if family == "pointmaze":
         card = generate_pointmaze(
             kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite
         )
     else:
-        card = locomotion.generate_locomotion(family, kind, args.steps or 200_000, args.seed, args.dataset_id, args.overwrite)
+        steps = 200_000 if args.steps is None else args.steps
+        card = locomotion.generate_locomotion(family, kind, steps, args.seed, args.dataset_id, args.overwrite)
     text = json.dumps(card, indent=2)
     print(text)
     if args.card:

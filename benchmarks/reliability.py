@@ -1,0 +1,228 @@
+"""Bad inputs against the planners, losses, configs, generators and checkpoints: which are refused
+with a clear error, which are not.
+
+    python benchmarks/reliability.py            # prints the table, writes benchmarks/results/reliability.json
+
+Each case is a call that must fail; it counts as *clear* when it raises and the message names
+what was wrong (a word the case lists), *unclear* when it raises something else, and *silent*
+when it is accepted. Data-loss cases (a failed write, a killed generation, a diverged run) are
+tests in ``tests/`` (``test_failed_or_killed_overwrite_keeps_the_old_dataset``,
+``test_diverged_run_stops_and_keeps_the_last_good_checkpoint``,
+``test_failed_write_keeps_previous_checkpoint``); this script covers refusals.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import torch
+from tensordict import TensorDict
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.data import Normalizer  # noqa: E402
+from torchrl_tdp.data.generate import main as generate_main  # noqa: E402
+from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler  # noqa: E402
+from torchrl_tdp.modules import TemporalUnet, ValueNetwork  # noqa: E402
+from torchrl_tdp.objectives import TemporalDiffusionLoss, ValueGuideLoss  # noqa: E402
+from torchrl_tdp.planners import DiffuserPlanner, TemporalDiffusionPlanner  # noqa: E402
+
+OBS, ACT, H, K = 4, 2, 8, 8
+
+
+def _nets(k: int = K):
+    return (TemporalUnet(OBS + ACT, k, dim=8, dim_mults=(1, 2)),
+            ValueNetwork(OBS + ACT, k, dim=8, dim_mults=(1, 2), hidden_dim=8))
+
+
+def _norms():
+    return Normalizer(torch.zeros(OBS), torch.ones(OBS)), Normalizer(torch.zeros(ACT), torch.ones(ACT))
+
+
+def tdp(**kw):
+    return TemporalDiffusionPlanner(*_nets(), DiffusionSchedule(K), *_norms(), horizon=H, num_candidates=4, top_m=2, **kw)
+
+
+def diffuser(**kw):
+    return DiffuserPlanner(*_nets(), DiffusionSchedule(K), *_norms(), horizon=H, num_candidates=4, **kw)
+
+
+def _step(planner, **entries):
+    td = TensorDict({"observation": torch.zeros(1, OBS), "is_init": torch.ones(1, 1, dtype=torch.bool),
+                     "previous_reward": torch.zeros(1, 1)}, [1])
+    nxt = planner(td)["next"].select("planner").clone()
+    step = TensorDict({"observation": torch.zeros(1, OBS), "is_init": torch.zeros(1, 1, dtype=torch.bool),
+                       "previous_reward": torch.zeros(1, 1)}, [1]).update(nxt)
+    for key, value in entries.items():
+        step.set(tuple(key.split("/")), value)
+    return planner(step)
+
+
+def _state_without_is_init():
+    planner = tdp()
+    first = planner(TensorDict({"observation": torch.zeros(1, OBS), "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1]))
+    return planner(TensorDict({"observation": torch.zeros(1, OBS), "planner": first["next", "planner"]}, [1]))
+
+
+def _batch(**entries):
+    td = TensorDict({"observation": torch.randn(4, H, OBS), "action": torch.randn(4, H, ACT),
+                     "value_target": torch.randn(4, H, 1)}, [4, H])
+    for key, value in entries.items():
+        td.set(key, value)
+    return td
+
+
+def _loss(**kw):
+    return TemporalDiffusionLoss(_nets()[0], K, OBS, ACT, **kw)
+
+
+def _nan_plans():
+    plans = torch.zeros(1, 2, H, OBS + ACT)
+    plans[0, 0, 3, 1] = math.nan
+    return plans
+
+
+def _train(tmp: Path, *overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    import train
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"run_dir={tmp}", "logger.backend=none", *overrides])
+    return train.train(cfg)
+
+
+def _checkpoint_with(tmp: Path, **changes) -> Path:
+    path = tmp / "c.pt"
+    save_checkpoint(path, {"step": 1, "config": {}, "obs_dim": 1, "action_dim": 1, "models": {"w": torch.ones(64)},
+                           "normalizers": {}, **changes})
+    return path
+
+
+def _flip_bytes(tmp: Path) -> Path:
+    path = _checkpoint_with(tmp, models={"w": torch.arange(512.0)})
+    raw = bytearray(path.read_bytes())
+    at = raw.find(torch.arange(512.0)[100:101].numpy().tobytes())
+    raw[at : at + 32] = bytes(b ^ 0xFF for b in raw[at : at + 32])
+    path.write_bytes(bytes(raw))
+    return path
+
+
+def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
+    """``(what, call, words the error must name)``."""
+    return [
+        # planners
+        ("TDP threshold NaN", lambda: tdp(threshold=math.nan), ("threshold",)),
+        ("TDP gamma NaN", lambda: tdp(gamma=math.nan), ("gamma",)),
+        ("TDP gamma 2", lambda: tdp(gamma=2.0), ("gamma",)),
+        ("TDP interval 0", lambda: tdp(interval=0), ("interval",)),
+        ("TDP kappa > K", lambda: tdp(kappa=K + 1), ("num_steps", "kappa")),
+        ("TDP kappa inconsistent with H, K", lambda: tdp(kappa=2), ("num_steps",)),
+        ("TDP top_m 0", lambda: tdp(top_m=0), ("top_m",)),
+        ("TDP unknown criterion", lambda: tdp(replan="sometimes"), ("criterion",)),
+        ("TDP unknown triangular mode", lambda: tdp(triangular="square"), ("triangular",)),
+        ("guide scale NaN", lambda: GuideConfig(scale=math.nan), ("scale",)),
+        ("guide scale negative", lambda: GuideConfig(scale=-1.0), ("scale",)),
+        ("guide steps -1", lambda: GuideConfig(n_guide_steps=-1), ("n_guide_steps",)),
+        ("Diffuser stride 0", lambda: diffuser(stride=0), ("stride",)),
+        ("Diffuser stride > K", lambda: diffuser(stride=100), ("stride",)),
+        ("Diffuser interval 0", lambda: diffuser(replan_interval=0), ("replan_interval",)),
+        ("Diffuser warm start level > K", lambda: diffuser(warm_start_level=K + 1), ("warm_start_level",)),
+        ("K = 16 schedule on a K = 8 net", lambda: DiffuserPlanner(*_nets(), DiffusionSchedule(2 * K), *_norms(), horizon=H,
+                                                                   num_candidates=4), ("K = 8",)),
+        ("observation of the wrong size", lambda: tdp()(TensorDict({"observation": torch.zeros(1, OBS + 1)}, [1])), ("size",)),
+        ("NaN observation", lambda: tdp()(TensorDict({"observation": torch.full((1, OBS), math.nan)}, [1])), ("NaN",)),
+        ("NaN previous reward", lambda: _step(tdp(), previous_reward=torch.full((1, 1), math.nan)), ("reward",)),
+        ("NaN in the carried plans", lambda: _step(tdp(), **{"planner/plans": _nan_plans()}), ("NaN", "plans")),
+        ("state without is_init", _state_without_is_init, ("is_init",)),
+        ("non-initial step without state", lambda: tdp()(TensorDict({"observation": torch.zeros(1, OBS),
+                                                                      "is_init": torch.zeros(1, 1, dtype=torch.bool)}, [1])),
+         ("make_tensordict_primer",)),
+        # losses and layouts
+        ("loss on an inconsistent (H, K, kappa)", lambda: _loss(kappa=2)(_batch()), ("num_steps",)),
+        ("loss uniform_prob 2", lambda: _loss(uniform_prob=2.0)(_batch()), ("uniform_prob",)),
+        ("loss crop_prob -1", lambda: _loss(crop_prob=-1.0)(_batch()), ("crop_prob",)),
+        ("loss unknown layout", lambda: _loss(layout="zigzag"), ("layout",)),
+        ("loss unknown reduction", lambda: _loss(reduction="max"), ("reduction",)),
+        ("loss NaN action", lambda: _loss()(_batch(action=torch.full((4, H, ACT), math.nan))), ("NaN", "action")),
+        ("loss observation of the wrong size", lambda: _loss()(_batch(observation=torch.randn(4, H, OBS + 1))),
+         ("observation",)),
+        ("loss without actions", lambda: _loss()(_batch().exclude("action")), ("action",)),
+        ("value loss without targets", lambda: ValueGuideLoss(_nets()[1], K, OBS, ACT)(_batch().exclude("value_target")),
+         ("value_target",)),
+        ("scalar conditioning with mixed layouts", lambda: TemporalDiffusionLoss(
+            TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2), level_conditioning="scalar"), K, OBS, ACT, layout="mixed"),
+         ("scalar",)),
+        ("layout sampler on odd TDP_Inv horizon", lambda: LevelSampler(7, 8, 2, positions_per_level=2), ("horizon",)),
+        # configs (refused before any work)
+        ("train.steps=-5", lambda: _train(tmp / "a", "train.steps=-5"), ("train.steps",)),
+        ("train.steps=abc", lambda: _train(tmp / "b", "train.steps=abc"), ("train.steps",)),
+        ("train.lr=nan", lambda: _train(tmp / "c", "train.lr=nan"), ("train.lr",)),
+        ("train.batch_size=0", lambda: _train(tmp / "d", "train.batch_size=0"), ("train.batch_size",)),
+        ("train.log_every=0", lambda: _train(tmp / "e", "train.log_every=0"), ("train.log_every",)),
+        ("profile.horizon=0", lambda: _train(tmp / "f", "profile.horizon=0"), ("profile.horizon",)),
+        ("evaluate.num_envs=0", lambda: _train(tmp / "g", "evaluate.num_envs=0"), ("evaluate.num_envs",)),
+        ("evaluate.episodes=0", lambda: _train(tmp / "h", "evaluate.episodes=0"), ("evaluate.episodes",)),
+        ("misspelled Minari id", lambda: _train(tmp / "i", "dataset.spec=minari:does/not/exist-v0"), ("does/not/exist",)),
+        ("unknown dataset source", lambda: _train(tmp / "j", "dataset.spec=hf:foo"), ("spec",)),
+        # generators
+        ("generate --steps 0", lambda: generate_main(["pointmaze-umaze", "--steps", "0"]), ("--steps",)),
+        ("generate --steps -5", lambda: generate_main(["pointmaze-umaze", "--steps", "-5"]), ("--steps",)),
+        ("generate --action-noise nan", lambda: generate_main(["pointmaze-umaze", "--action-noise", "nan"]),
+         ("--action-noise",)),
+        # checkpoints
+        ("checkpoint with flipped bytes", lambda: load_checkpoint(_flip_bytes(tmp)), ("corrupted",)),
+        ("checkpoint that is not one", lambda: load_checkpoint(_write(tmp / "x.pt", b"junk")), ("corrupted",)),
+        ("missing checkpoint", lambda: load_checkpoint(tmp / "nothing.pt"), ("no checkpoint",)),
+    ]
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def classify(call: Callable[[], object], words: tuple[str, ...], capture) -> tuple[str, str]:
+    try:
+        call()
+    except SystemExit:  # argparse: the message went to stderr
+        message = capture()
+    except Exception as err:  # noqa: BLE001 - classifying every failure is the point
+        message = f"{type(err).__name__}: {err}"
+    else:
+        return "silent", "accepted"
+    clear = any(w.lower() in message.lower() for w in words)
+    return ("clear" if clear else "unclear"), message.splitlines()[-1][:160] if message else ""
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "reliability.json")
+    args = parser.parse_args(argv)
+    import contextlib
+    import io
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for what, call, words in cases(Path(tmp)):
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                verdict, message = classify(call, words, err.getvalue)
+            rows.append({"case": what, "verdict": verdict, "message": message})
+            print(f"{verdict:8s} {what}: {message}")
+    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("clear", "unclear", "silent")}
+    print(f"\n{len(rows)} inputs tried: {counts['clear']} clear errors, {counts['unclear']} unclear, {counts['silent']} silent")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"counts": counts, "cases": rows}, indent=2))
+    return counts
+
+
+if __name__ == "__main__":
+    main()

@@ -22,6 +22,7 @@ loss:
   uniform_prob: 0.5
   action_weight: 10.0
   crop_prob: 0.0         # >0 (e.g. 0.25) trains the short plans of planners.tdp.triangular=growing
+  condition_dropout: 0.25  # return-conditioned denoisers (profile.condition_dim=1): classifier-free guidance
 
 train:
   steps: ${profile.train_steps}
@@ -82,6 +83,13 @@ planners:
     replan_interval: 8
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+  dd:                    # Decision Diffuser: needs a return-conditioned model (profile=cpu_dd / paper_dd)
+    type: dd
+    num_candidates: 1
+    target_return: ${task.dd_target_return}
+    condition_scale: ${task.returns_scale}
+    guidance_weight: 1.2
+    replan_interval: 1
 
 guide:
   scale: 0.1

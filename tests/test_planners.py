@@ -23,10 +23,10 @@ class Recording(nn.Module):
         super().__init__()
         self.net, self.calls, self.levels = net, [], []
 
-    def forward(self, x, levels):
+    def forward(self, x, levels, *condition):
         self.calls.append(tuple(x.shape))
         self.levels.append(levels.detach().clone())
-        return self.net(x, levels)
+        return self.net(x, levels, *condition)
 
 
 def _models(states_only=False, num_steps=K):

@@ -144,7 +144,7 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
 
 @pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_medium", "pointmaze_large",
                                   "hopper_medium", "walker2d_medium", "halfcheetah_medium"])
-@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv"])
+@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd"])
 def test_every_task_and_profile_composes(task, profile):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("config", overrides=[f"task={task}", f"profile={profile}"])
@@ -264,3 +264,16 @@ def test_generator_refuses_odd_arguments(args, match, capsys):
     with pytest.raises(SystemExit):
         main(["pointmaze-umaze", *args])
     assert match in capsys.readouterr().err
+
+
+def test_decision_diffuser_trains_and_acts_through_the_recipes(maze_data, tmp_path):
+    cfg = config(tmp_path, "profile=cpu_dd", "train.steps=2", "evaluate.planners=[dd,tdp]")
+    ckpt = train_recipe.train(cfg)
+    bundle = load_checkpoint(ckpt)
+    assert bundle["model_config"]["condition_dim"] == 1
+    assert any(k.startswith("denoiser.encoder.condition_mlp") for k in bundle["models"])
+    results = evaluate_recipe.evaluate(cfg)
+    assert results["dd"]["denoise_steps_per_decision"] == 8  # K calls, conditioned and null batched in each
+    assert results["dd"]["replan_interval"] == 1.0
+    planner = load_planner(ckpt, "dd")
+    assert planner.guidance_weight == 1.2 and planner.target_return == cfg.task.dd_target_return

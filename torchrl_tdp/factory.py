@@ -1,9 +1,11 @@
 """Build networks and planners from plain config mappings (hydra ``DictConfig`` or ``dict``).
 
 Model config keys: ``horizon, num_steps, kappa, dim, dim_mults, kernel_size,
-level_conditioning, prediction, value_hidden, states_only, inverse_hidden``.
-Planner config keys: ``type`` (``tdp`` | ``diffuser``) plus that class's keyword arguments and
-``guide`` (a :class:`~torchrl_tdp.diffusion.GuideConfig` mapping, or null for none).
+level_conditioning, prediction, value_hidden, states_only, inverse_hidden`` and
+``condition_dim`` (1: a return-conditioned denoiser for Decision Diffuser; default 0).
+Planner config keys: ``type`` (``tdp`` | ``diffuser`` | ``dd``) plus that class's keyword
+arguments and ``guide`` (a :class:`~torchrl_tdp.diffusion.GuideConfig` mapping, or null for none;
+Decision Diffuser takes none).
 """
 from __future__ import annotations
 
@@ -16,9 +18,9 @@ from torchrl.data import TensorSpec
 from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
-from torchrl_tdp.planners import DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
+from torchrl_tdp.planners import DecisionDiffuserPlanner, DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
 
-PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner}
+PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner, "dd": DecisionDiffuserPlanner}
 
 
 def resolve_device(name: str | None = "auto") -> torch.device:
@@ -43,7 +45,7 @@ def make_models(model_cfg: Mapping, obs_dim: int, action_dim: int) -> nn.ModuleD
         kernel_size=model_cfg.get("kernel_size", 5), level_conditioning=model_cfg.get("level_conditioning", "position"),
     )
     models = nn.ModuleDict({
-        "denoiser": TemporalUnet(d, **common),
+        "denoiser": TemporalUnet(d, condition_dim=model_cfg.get("condition_dim", 0), **common),
         "value": ValueNetwork(d, hidden_dim=model_cfg.get("value_hidden", 256), **common),
     })
     if model_cfg.get("states_only", False):
@@ -86,9 +88,9 @@ def make_planner(
     guide = None if guide_cfg is None else GuideConfig(**dict(guide_cfg))
     if kind == "tdp":
         options.setdefault("kappa", model_cfg["kappa"])
+    networks = (models["denoiser"],) if kind == "dd" else (models["denoiser"], models["value"])
     planner = PLANNER_TYPES[kind](
-        models["denoiser"],
-        models["value"],
+        *networks,
         DiffusionSchedule(model_cfg["num_steps"]),
         obs_normalizer,
         action_normalizer,

@@ -26,7 +26,7 @@ from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 
 MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
-              "prediction", "value_hidden", "states_only", "inverse_hidden")
+              "prediction", "value_hidden", "states_only", "inverse_hidden", "condition_dim")
 
 
 def seed_everything(seed: int) -> None:
@@ -55,6 +55,7 @@ CONFIG_RULES = {
     "train.log_every": _integer(1), "train.checkpoint_every": _integer(1), "train.eval_every": _integer(0),
     "train.eval_episodes": _integer(1), "train.threads": _integer(1),
     "loss.uniform_prob": _number(0, 1), "loss.crop_prob": _number(0, 1), "loss.action_weight": _number(0, 1e6),
+    "loss.condition_dropout": _number(0, 1), "task.returns_scale": _number(0, 1e9, low_open=True),
     "dataset.discount": _number(0, 1, low_open=True), "dataset.reward_scale": _number(-1e9, 1e9),
     "evaluate.episodes": _integer(1), "evaluate.num_envs": _integer(1),
 }
@@ -105,11 +106,14 @@ def make_losses(cfg: DictConfig, models: nn.ModuleDict, obs_dim: int, action_dim
     prof, loss = cfg.profile, cfg.loss
     common = dict(kappa=prof.kappa, layout=loss.layout, uniform_prob=loss.uniform_prob, crop_prob=loss.crop_prob,
                   states_only=prof.states_only)
+    diffusion = TemporalDiffusionLoss(
+        models["denoiser"], prof.num_steps, obs_dim, action_dim, prediction=prof.prediction,
+        action_weight=loss.action_weight, condition_dropout=loss.condition_dropout,
+        condition_scale=cfg.task.returns_scale, **common,
+    )
+    diffusion.set_keys(condition="value_target")  # Decision Diffuser conditions on the return-to-go
     losses = nn.ModuleDict({
-        "diffusion": TemporalDiffusionLoss(
-            models["denoiser"], prof.num_steps, obs_dim, action_dim, prediction=prof.prediction,
-            action_weight=loss.action_weight, **common,
-        ),
+        "diffusion": diffusion,
         "value": ValueGuideLoss(models["value"], prof.num_steps, obs_dim, action_dim, **common),
     })
     if "inverse_dynamics" in models:

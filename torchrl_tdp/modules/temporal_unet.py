@@ -90,15 +90,24 @@ class TemporalEncoder(nn.Module):
 
     Returns the features at each resolution (for skip connections), the bottom features
     and the level embedding at each resolution (``[B, E, T / 2**j]``).
+
+    With ``condition_dim > 0`` a condition ``[B, condition_dim]`` (e.g. Decision Diffuser's
+    return) is embedded and added to every position's level embedding; where it is absent
+    (``condition=None``, or ``condition_mask`` False) a learned null embedding takes its place,
+    which is what classifier-free guidance trains and samples with.
     """
 
     def __init__(
         self, transition_dim: int, dim: int, dim_mults: Sequence[int], kernel_size: int,
-        num_steps: int, level_conditioning: str,
+        num_steps: int, level_conditioning: str, condition_dim: int = 0,
     ):
         super().__init__()
         self.transition_dim = transition_dim
         self.num_steps = num_steps
+        self.condition_dim = condition_dim
+        if condition_dim:
+            self.condition_mlp = nn.Sequential(nn.Linear(condition_dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim))
+            self.null_condition = nn.Parameter(torch.zeros(dim))
         self.channels = [transition_dim, *(dim * m for m in dim_mults)]
         self.n_downsamples = len(dim_mults) - 1
         self.level_embedding = LevelEmbedding(dim, level_conditioning)
@@ -124,10 +133,33 @@ class TemporalEncoder(nn.Module):
             valid = F.pad(valid, (0, pad), value=False)
         return x.transpose(1, 2), levels, valid
 
+    def condition_embedding(
+        self, batch: int, condition: torch.Tensor | None, condition_mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``[B, E, 1]``: the embedded condition, or the null embedding where it is absent."""
+        null = self.null_condition.expand(batch, -1)
+        if condition is None:
+            return null.unsqueeze(-1)
+        if condition.shape != (batch, self.condition_dim):
+            raise ValueError(f"condition must have shape [{batch}, {self.condition_dim}], got {tuple(condition.shape)}")
+        emb = self.condition_mlp(condition.float())
+        if condition_mask is not None:
+            emb = torch.where(condition_mask.reshape(batch, 1), emb, null)
+        return emb.unsqueeze(-1)
+
     def forward(
-        self, x: torch.Tensor, levels: torch.Tensor
+        self,
+        x: torch.Tensor,
+        levels: torch.Tensor,
+        condition: torch.Tensor | None = None,
+        condition_mask: torch.Tensor | None = None,
     ) -> tuple[list[torch.Tensor], torch.Tensor, list[torch.Tensor]]:
-        embs = [self.level_embedding(levels)]
+        if condition is not None and not self.condition_dim:
+            raise ValueError("this network takes no condition (built with condition_dim=0)")
+        emb = self.level_embedding(levels)
+        if self.condition_dim:
+            emb = emb + self.condition_embedding(x.shape[0], condition, condition_mask)
+        embs = [emb]
         skips = []
         for block1, block2, down in self.downs:
             x = block2(block1(x, embs[-1]), embs[-1])
@@ -139,7 +171,7 @@ class TemporalEncoder(nn.Module):
 
 
 class TemporalUnet(nn.Module):
-    """Noise (or clean-sample) predictor ``(x [B, T, D], levels [B, T]) -> [B, T, D]``.
+    """Noise (or clean-sample) predictor ``(x [B, T, D], levels [B, T][, condition]) -> [B, T, D]``.
 
     Diffuser's TemporalUnet (1D residual conv blocks, GroupNorm, Mish, kernel 5, skips) with the
     diffusion-step embedding given per position, so every plan position can be at its own level.
@@ -153,9 +185,12 @@ class TemporalUnet(nn.Module):
         dim_mults: Sequence[int] = (1, 2, 4, 8),
         kernel_size: int = 5,
         level_conditioning: str = "position",
+        condition_dim: int = 0,
     ):
         super().__init__()
-        self.encoder = TemporalEncoder(transition_dim, dim, dim_mults, kernel_size, num_steps, level_conditioning)
+        self.encoder = TemporalEncoder(
+            transition_dim, dim, dim_mults, kernel_size, num_steps, level_conditioning, condition_dim
+        )
         channels = self.encoder.channels
         bottom = channels[-1]
         self.mid1 = ResidualTemporalBlock(bottom, bottom, dim, kernel_size)
@@ -174,10 +209,17 @@ class TemporalUnet(nn.Module):
     def level_conditioning(self) -> str:
         return self.encoder.level_embedding.conditioning
 
-    def forward(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        levels: torch.Tensor,
+        condition: torch.Tensor | None = None,
+        condition_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``condition [B, condition_dim]`` (optional; ``condition_mask [B]`` False drops it)."""
         length = x.shape[1]
         h, levels_p, _ = self.encoder.pad(x, levels)
-        skips, h, embs = self.encoder(h, levels_p)
+        skips, h, embs = self.encoder(h, levels_p, condition, condition_mask)
         h = self.mid2(self.mid1(h, embs[-1]), embs[-1])
         for i, (block1, block2, up) in enumerate(self.ups):
             emb = embs[-(i + 1)]

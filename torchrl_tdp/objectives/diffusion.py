@@ -123,6 +123,11 @@ class _PlanLoss(LossModule):
 class TemporalDiffusionLoss(_PlanLoss):
     """Denoising loss of the temporal diffusion model (paper eq. 3).
 
+    With a conditioned denoiser (``TemporalUnet(condition_dim=C)``, Decision Diffuser's), the
+    condition is read from ``condition`` (``[*B, H, C]``: its first step, e.g. the return-to-go
+    ``value_target``; or ``[*B, C]``), divided by ``condition_scale`` and dropped (replaced by
+    the null embedding) with probability ``condition_dropout``, for classifier-free guidance.
+
     Each sample draws a layout from the :class:`~torchrl_tdp.diffusion.LevelSampler` of
     ``layout``: ``"temporal"`` (position ``i`` at ``min(c + (i // ppl) * kappa, K)``, and for
     TDP_Inv both pair phases and the refinement's intermediate layouts), ``"uniform"``
@@ -177,6 +182,8 @@ class TemporalDiffusionLoss(_PlanLoss):
         positions_per_level: int | None = None,
         reduction: str | None = None,
         validate: bool = True,
+        condition_dropout: float = 0.25,
+        condition_scale: float = 1.0,
     ):
         super().__init__(
             denoiser, schedule, obs_dim, action_dim, kappa, layout, uniform_prob, crop_prob, states_only, positions_per_level,
@@ -184,14 +191,39 @@ class TemporalDiffusionLoss(_PlanLoss):
         )
         if prediction not in PREDICTIONS:
             raise ValueError(f"unknown prediction {prediction!r}: expected one of {PREDICTIONS}")
+        if not 0.0 <= condition_dropout <= 1.0:
+            raise ValueError(f"condition_dropout must be in [0, 1], got {condition_dropout}")
+        if not condition_scale > 0:
+            raise ValueError(f"condition_scale must be > 0, got {condition_scale}")
         self.denoiser = denoiser
         self.prediction = prediction
         self.action_weight = action_weight
+        self.condition_dim = getattr(getattr(denoiser, "encoder", None), "condition_dim", 0)
+        self.condition_dropout = condition_dropout
+        self.condition_scale = condition_scale
+
+    @dataclass
+    class _AcceptedKeys(_PlanLoss._AcceptedKeys):
+        """The plan keys plus ``condition`` (read only by a conditioned denoiser)."""
+
+        condition: NestedKey = "condition"
+
+    default_keys = _AcceptedKeys
+
+    def _condition(self, tensordict: TensorDictBase, n: int, horizon: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """``condition [N, C]`` (scaled) and the dropout mask ``[N]`` (True keeps it)."""
+        value = get_checked(tensordict, self.tensor_keys.condition, name="condition", finite=self.validate)
+        value = value.reshape(n, -1) if value.numel() == n * self.condition_dim else value.reshape(n, horizon, -1)[:, 0]
+        if value.shape[-1] != self.condition_dim:
+            raise ValueError(f"condition has size {value.shape[-1]}, the denoiser takes {self.condition_dim}")
+        keep = torch.rand(n, device=device) >= self.condition_dropout
+        return value.to(device, torch.float32) / self.condition_scale, keep
 
     @property
     def in_keys(self):
         keys = self.tensor_keys
-        return [keys.observation, keys.mask] + ([] if self.states_only else [keys.action])
+        return ([keys.observation, keys.mask] + ([] if self.states_only else [keys.action])
+                + ([keys.condition] if self.condition_dim else []))
 
     out_keys = ["loss_diffusion", "first_step_error", "mean_level", "horizon"]
 
@@ -206,9 +238,10 @@ class TemporalDiffusionLoss(_PlanLoss):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         x0, mask, batch_shape = self._read_plan(tensordict)
+        extra = self._condition(tensordict, *x0.shape[:2], x0.device) if self.condition_dim else ()
         x_noisy, levels, noise, x0, mask = self._noised(x0, mask)
         horizon = x0.shape[1]
-        pred = self.denoiser(x_noisy, levels)
+        pred = self.denoiser(x_noisy, levels, *extra)
         target = noise if self.prediction == "epsilon" else x0
         weights = self._weights(mask, levels)
         sq_err = (pred - target) ** 2

@@ -1,6 +1,7 @@
 """TensorDict planners: TDP, TDP_Inv and the baselines, all from the same trained models."""
 from torchrl_tdp.planners.base import DiffusionPlannerBase
+from torchrl_tdp.planners.decision_diffuser import DecisionDiffuserPlanner
 from torchrl_tdp.planners.diffuser import DiffuserPlanner
 from torchrl_tdp.planners.tdp import REPLAN_CRITERIA, TemporalDiffusionPlanner
 
-__all__ = ["DiffuserPlanner", "DiffusionPlannerBase", "REPLAN_CRITERIA", "TemporalDiffusionPlanner"]
+__all__ = ["DecisionDiffuserPlanner", "DiffuserPlanner", "DiffusionPlannerBase", "REPLAN_CRITERIA", "TemporalDiffusionPlanner"]

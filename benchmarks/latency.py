@@ -8,7 +8,8 @@ batch (the unit TDP's refinement is compared with), the value call on the finish
 TDP ranks and compares plans with, TDP's triangular initial plan (full-length and growing), and
 TDP's mean decision *including its replans* measured in real rollouts of the checkpoint's
 evaluation env (random observations would not replan as a real episode does). A states-only
-checkpoint (``profile=cpu_inv``) times TDP_Inv. When the model's K is not Diffuser's published 20,
+checkpoint (``profile=cpu_inv``) times TDP_Inv; a return-conditioned one (``profile=cpu_dd``) also
+Decision Diffuser (M plans, conditioned and null passes batched). When the model's K is not Diffuser's published 20,
 ``diffuser_k20`` times Diffuser on a uniform-layout K = 20 model of the same sizes (untrained
 weights: the time of a call does not depend on them).
 Prints a markdown table and writes JSON (``--out``).
@@ -142,6 +143,11 @@ def main(argv=None) -> dict:
         first = planner(observations(planner, n, True))["next"].select("planner")
         td = observations(planner, n, False, first)
         results[name] = median_time(lambda: planner(td.clone()), args.repeats)
+    if model_cfg.get("condition_dim", 0):  # a return-conditioned model: Decision Diffuser too
+        dd = make_planner({"type": "dd", "num_candidates": m, "target_return": cfg["task"]["dd_target_return"],
+                           "condition_scale": cfg["task"]["returns_scale"]}, models, model_cfg, obs_norm, act_norm).to(device)
+        td = observations(dd, n, False, dd(observations(dd, n, True))["next"].select("planner"))
+        results["decision_diffuser"] = median_time(lambda: dd(td.clone()), args.repeats)
     if model_cfg["num_steps"] != 20:
         k20 = {**model_cfg, "num_steps": 20}
         diffuser_k20 = make_planner({**PLANNERS["diffuser"], **common}, make_models(k20, tdp.obs_dim, tdp.action_dim).eval(),

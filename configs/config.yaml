@@ -39,6 +39,7 @@ train:
   eval_episodes: 2
   resume: true
   allow_other_dataset: false   # true: resume a checkpoint on another dataset (fine-tuning)
+  allow_world_size_change: false  # true: resume a torchrun checkpoint with another number of processes
   threads: 2
 
 # every planner runs the same trained model; evaluate.planners picks which to run

@@ -5,6 +5,14 @@
 Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
 ``train.checkpoint_every`` steps; a run started again with the same ``run_dir`` resumes from
 the last one (``train.resume=false`` starts afresh).
+
+Data parallel on ``torch.distributed``: ``torchrun --nproc_per_node N train.py ...`` wraps the
+losses in ``DistributedDataParallel`` (gloo on CPUs, nccl with one GPU per process). Each rank
+samples its own segments (seed ``seed + rank``), gradients are averaged, so the effective batch is
+``N * train.batch_size`` at the same ``train.lr`` (scale it yourself if you want the linear
+rule); rank 0 alone logs and writes the checkpoint, which records the world size and every
+rank's RNG state. A resume with another world size is refused unless
+``train.allow_world_size_change=true`` (the ranks then reseed from ``seed + rank + step``).
 """
 from __future__ import annotations
 
@@ -21,10 +29,13 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    Distributed,
+    LossSum,
     RunLock,
     apply_optimizer_settings,
     close_logger,
     dataset_fingerprint,
+    init_distributed,
     make_dataset,
     make_ema,
     make_eval_env,
@@ -40,7 +51,7 @@ from utils import (  # noqa: E402
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
-from torchrl_tdp.factory import make_models, resolve_device  # noqa: E402
+from torchrl_tdp.factory import make_models  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 
 
@@ -50,17 +61,31 @@ def _normalizer_state(norm) -> dict:
 
 def train(cfg: DictConfig) -> Path:
     """Run (or resume) training; returns the checkpoint path. One run per ``run_dir`` at a time."""
-    with RunLock(Path(cfg.run_dir)):
-        return _train(cfg)
-
-
-def _train(cfg: DictConfig) -> Path:
     validate_config(cfg)
+    dist_info = init_distributed(cfg)
+    if dist_info.world_size == 1:
+        with RunLock(Path(cfg.run_dir)):
+            return _train(cfg, dist_info)
+    import torch.distributed as dist
+
+    try:
+        if dist_info.is_main:
+            with RunLock(Path(cfg.run_dir)):
+                dist.barrier()  # the others start once the lock is held
+                return _train(cfg, dist_info)
+        dist.barrier()
+        return _train(cfg, dist_info)
+    finally:
+        dist.destroy_process_group()
+
+
+def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     torch.set_num_threads(cfg.train.threads)
-    seed_everything(cfg.seed)
+    seed_everything(cfg.seed + dist_info.rank)
+    main_rank, world_size = dist_info.is_main, dist_info.world_size
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / "checkpoint.pt"
-    for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp"):  # left by a killed write
+    for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp") if main_rank else ():  # left by a killed write
         stale.unlink(missing_ok=True)
     stage = time.perf_counter()
     data = make_offline_data(cfg, generate_missing=cfg.task.get("generate") is not None)
@@ -69,9 +94,14 @@ def _train(cfg: DictConfig) -> Path:
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
           f"({time.perf_counter() - stage:.1f}s)")
     obs_dim, action_dim = dataset.obs_dim, dataset.action_dim
-    device = resolve_device(cfg.device)
+    device = dist_info.device
     models = make_models(model_config(cfg), obs_dim, action_dim).to(device)
     losses = make_losses(cfg, models, obs_dim, action_dim).to(device)
+    loss_sum = LossSum(losses)
+    if world_size > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        loss_sum = DistributedDataParallel(loss_sum, broadcast_buffers=False)  # broadcasts rank 0's weights
     optimizer = make_optimizer(cfg, models)
     ema = make_ema(cfg, models)
     step, logger_state = 0, None
@@ -98,16 +128,34 @@ def _train(cfg: DictConfig) -> Path:
         optimizer.load_state_dict(bundle["optimizer"])
         for key, (old, new) in apply_optimizer_settings(cfg, optimizer).items():
             print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {bundle['step']})")
-        torch.set_rng_state(bundle["rng_state"])
-        if device.type == "cuda" and bundle.get("cuda_rng_state") is not None:
-            torch.cuda.set_rng_state(bundle["cuda_rng_state"], device)
+        saved_world = bundle.get("world_size", 1)
+        if saved_world == world_size:
+            torch.set_rng_state(bundle["rng_states"][dist_info.rank] if "rng_states" in bundle else bundle["rng_state"])
+            if device.type == "cuda" and bundle.get("cuda_rng_state") is not None:
+                torch.cuda.set_rng_state(bundle["cuda_rng_state"], device)
+        elif cfg.train.allow_world_size_change:
+            seed_everything(cfg.seed + dist_info.rank + bundle["step"])
+        else:
+            raise ValueError(
+                f"checkpoint {ckpt_path} was trained by {saved_world} processes, this run has {world_size}: run with "
+                f"--nproc_per_node {saved_world}, or train.allow_world_size_change=true (the effective batch changes "
+                f"from {saved_world * cfg.train.batch_size} to {world_size * cfg.train.batch_size})"
+            )
         step, logger_state = bundle["step"], bundle.get("logger")
         print(f"[train] resumed from {ckpt_path} at step {step}")
-    logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state)
+    logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state) if main_rank else None
     if logger is not None and step == 0:
         logger.log_hparams(cfg)
 
     def checkpoint(at_step: int) -> None:
+        rng_states = [torch.get_rng_state()]
+        if world_size > 1:
+            import torch.distributed as dist
+
+            rng_states = [None] * world_size
+            dist.all_gather_object(rng_states, torch.get_rng_state())
+        if not main_rank:
+            return
         save_checkpoint(ckpt_path, {
             "step": at_step,
             "config": OmegaConf.to_container(cfg, resolve=True),
@@ -118,7 +166,9 @@ def _train(cfg: DictConfig) -> Path:
             "ema": ema.module.state_dict(),
             "ema_state": ema.state_dict(),
             "optimizer": optimizer.state_dict(),
-            "rng_state": torch.get_rng_state(),
+            "rng_state": rng_states[0],
+            "rng_states": rng_states,
+            "world_size": world_size,
             "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
             "normalizers": {"observation": _normalizer_state(dataset.obs_normalizer),
                             "action": _normalizer_state(dataset.action_normalizer)},
@@ -130,18 +180,12 @@ def _train(cfg: DictConfig) -> Path:
         })
 
     models.train()
-    bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step")
+    bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not main_rank)
     window_start, window_steps = time.perf_counter(), 0
     while step < cfg.train.steps:
         batch = dataset.sample().to(device)
-        metrics = {}
-        total = 0.0
-        for loss in losses.values():
-            out = loss(batch)
-            for key, value in out.items():
-                metrics[key] = float(value.detach())
-                if key.startswith("loss_"):
-                    total = total + value
+        total, outputs = loss_sum(batch)
+        metrics = {key: float(value.detach()) for key, value in outputs.items()}
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         for name, module in models.items():
@@ -173,12 +217,10 @@ def _train(cfg: DictConfig) -> Path:
                     logger.log_scalar(f"train/{key}", value, step=step)
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
-        if cfg.train.eval_every and step % cfg.train.eval_every == 0:
+        if main_rank and cfg.train.eval_every and step % cfg.train.eval_every == 0:
             quick_evaluation(cfg, ckpt_path if ckpt_path.exists() else None, logger, step)
         bar.update(1)
     bar.close()
-    if not ckpt_path.exists():
-        checkpoint(step)
     close_logger(logger)
     return ckpt_path
 

@@ -7,6 +7,7 @@ import os
 import random
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,49 @@ MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size"
               "prediction", "value_hidden", "states_only", "inverse_hidden", "condition_dim")
 
 
+@dataclass
+class Distributed:
+    """This process's place in a ``torchrun`` job (``world_size == 1`` without one)."""
+
+    rank: int
+    world_size: int
+    device: torch.device
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(cfg: DictConfig) -> Distributed:
+    """Join the ``torch.distributed`` job torchrun started (env ``WORLD_SIZE`` > 1): nccl with one
+    GPU per process (``LOCAL_RANK``) when CUDA is used, gloo on CPUs; else a single process."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    device = resolve_device(cfg.device)
+    if world_size == 1:
+        return Distributed(0, 1, device)
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(device)
+    return Distributed(dist.get_rank(), dist.get_world_size(), device)
+
+
+class LossSum(nn.Module):
+    """``batch -> (sum of the loss_* terms, every logged value)``: one module for DDP to wrap."""
+
+    def __init__(self, losses: nn.ModuleDict):
+        super().__init__()
+        self.losses = losses
+
+    def forward(self, batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        outputs = {key: value for loss in self.losses.values() for key, value in loss(batch).items()}
+        total = sum(value for key, value in outputs.items() if key.startswith("loss_"))
+        return total, outputs
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -49,8 +93,8 @@ def _number(low: float, high: float, low_open: bool = False):
 CONFIG_RULES = {
     "profile.horizon": _integer(1), "profile.num_steps": _integer(1), "profile.kappa": _integer(1),
     "profile.dim": _integer(1), "profile.num_candidates": _integer(1), "profile.top_m": _integer(1),
-    "train.steps": _integer(1), "train.batch_size": _integer(1), "train.lr": _number(0, 1e3, low_open=True),
-    "train.weight_decay": _number(0, 1e3), "train.grad_clip": _number(0, math.inf, low_open=True),
+    "train.steps": _integer(1), "train.batch_size": _integer(1), "train.lr": _number(0, math.inf, low_open=True),
+    "train.weight_decay": _number(0, math.inf), "train.grad_clip": _number(0, math.inf, low_open=True),
     "train.ema_decay": _number(0, 1), "train.ema_every": _integer(1), "train.ema_start": _integer(0),
     "train.log_every": _integer(1), "train.checkpoint_every": _integer(1), "train.eval_every": _integer(0),
     "train.eval_episodes": _integer(1), "train.threads": _integer(1),

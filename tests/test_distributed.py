@@ -1,0 +1,96 @@
+"""Data-parallel training on torch.distributed (gloo on CPUs), as torchrun runs it."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+from tensordict import TensorDict
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+from utils import LossSum  # noqa: E402
+
+from torchrl_tdp.checkpoint import load_checkpoint  # noqa: E402
+from torchrl_tdp.modules import InverseDynamics  # noqa: E402
+from torchrl_tdp.objectives import InverseDynamicsLoss  # noqa: E402
+
+OBS, ACT, H, B = 3, 2, 6, 8
+
+
+def _batch() -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+    return TensorDict({"observation": torch.randn(B, H, OBS, generator=g), "action": torch.randn(B, H, ACT, generator=g)},
+                      [B, H])
+
+
+def _loss_sum() -> LossSum:
+    torch.manual_seed(0)
+    return LossSum(torch.nn.ModuleDict({"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}))
+
+
+def _rank(rank: int, world: int, init: str, out: str) -> None:
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
+    torch.manual_seed(100 + rank)  # the ranks' own weights differ: DDP must broadcast rank 0's
+    module = LossSum(torch.nn.ModuleDict({"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}))
+    if rank == 0:
+        module.load_state_dict(_loss_sum().state_dict())
+    ddp = torch.nn.parallel.DistributedDataParallel(module, broadcast_buffers=False)
+    half = _batch()[rank * B // world : (rank + 1) * B // world]
+    total, _ = ddp(half)
+    total.backward()
+    if rank == 0:
+        torch.save({k: p.grad for k, p in module.named_parameters()}, out)
+    dist.destroy_process_group()
+
+
+def test_two_process_gradient_equals_the_full_batch_gradient(tmp_path):
+    out = tmp_path / "grads.pt"
+    mp.spawn(_rank, args=(2, f"file://{tmp_path / 'rendezvous'}", str(out)), nprocs=2, join=True)
+    averaged = torch.load(out)
+    single = _loss_sum()
+    total, _ = single(_batch())
+    total.backward()
+    for name, param in single.named_parameters():
+        torch.testing.assert_close(averaged[name], param.grad, rtol=1e-5, atol=1e-6)
+
+
+def _torchrun(run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+           str(ROOT / "sota-implementations" / "tdp" / "train.py"), f"run_dir={run_dir}", "logger.backend=none",
+           "device=cpu", "train.threads=1", "profile.horizon=8", "profile.num_steps=8", "profile.dim=8",
+           "profile.dim_mults=[1,2]", "profile.value_hidden=16", "train.batch_size=4", "train.checkpoint_every=2",
+           "train.log_every=1", *overrides]
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(minari), "OMP_NUM_THREADS": "1"}
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def minari_root(tmp_path_factory):
+    from torchrl_tdp.data.generate import generate_pointmaze
+
+    root = tmp_path_factory.mktemp("minari")
+    mpatch = pytest.MonkeyPatch()
+    mpatch.setenv("MINARI_DATASETS_PATH", str(root))
+    generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
+    mpatch.undo()
+    return root
+
+
+def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tmp_path, minari_root):
+    run = tmp_path / "run"
+    first = _torchrun(run, minari_root, 2, "train.steps=2")
+    assert first.returncode == 0, first.stderr[-3000:]
+    bundle = load_checkpoint(run / "checkpoint.pt")
+    assert bundle["step"] == 2 and bundle["world_size"] == 2 and len(bundle["rng_states"]) == 2
+    # the ranks sampled different segments, so their RNG streams differ
+    assert not torch.equal(bundle["rng_states"][0], bundle["rng_states"][1])
+    resumed = _torchrun(run, minari_root, 2, "train.steps=4")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
+    other = _torchrun(run, minari_root, 1, "train.steps=6")
+    assert other.returncode != 0 and "trained by 2 processes" in other.stderr

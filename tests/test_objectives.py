@@ -180,3 +180,15 @@ def test_inverse_dynamics_loss_reductions_and_leading_dims():
     assert per_pair.shape == (2, 4, H - 1, ACT)
     valid = (td["mask"][:, :-1] & td["mask"][:, 1:]).reshape(2, 4, H - 1)
     torch.testing.assert_close(per_pair.sum() / valid.sum(), mean)
+
+
+def test_empty_and_all_padding_batches_are_refused():
+    g = torch.Generator().manual_seed(0)
+    loss = TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT)
+    td = toy_segments(4, g)
+    padding = td.clone()
+    padding["mask"][:] = False
+    with pytest.raises(ValueError, match="padding"):
+        loss(padding)
+    with pytest.raises(ValueError, match="empty"):
+        loss(td[:0])

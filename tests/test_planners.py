@@ -284,3 +284,16 @@ def test_bad_guide_and_diffuser_settings_are_refused():
     denoiser, value, _, on, an = _models()
     with pytest.raises(ValueError, match="built for K = 8"):
         DiffuserPlanner(denoiser.net, value.net, DiffusionSchedule(2 * K), on, an, horizon=H, num_candidates=M)
+
+
+def test_state_of_another_batch_size_is_refused():
+    planner = make_tdp()
+    first = planner(TensorDict({"observation": torch.randn(2, OBS), "is_init": torch.ones(2, 1, dtype=torch.bool),
+                                "previous_reward": torch.zeros(2, 1)}, [2]))
+    state_of_two = first["next"].select("planner")
+    step = TensorDict({"observation": torch.randn(3, OBS), "is_init": torch.zeros(3, 1, dtype=torch.bool),
+                       "previous_reward": torch.zeros(3, 1)}, [3])
+    with pytest.raises(ValueError, match="expected \\[3 observations"):
+        planner._read_state(state_of_two, 3)
+    step.update(TensorDict({"planner": torch.cat([state_of_two["planner"], state_of_two["planner"][:1]])}, [3]))
+    assert planner(step)["action"].shape == (3, ACT)  # a consistent batch of 3 is fine

@@ -277,3 +277,14 @@ def test_decision_diffuser_trains_and_acts_through_the_recipes(maze_data, tmp_pa
     assert results["dd"]["replan_interval"] == 1.0
     planner = load_planner(ckpt, "dd")
     assert planner.guidance_weight == 1.2 and planner.target_return == cfg.task.dd_target_return
+
+
+def test_checkpoint_with_non_finite_weights_is_refused(maze_data, tmp_path):
+    ckpt = train_recipe.train(config(tmp_path, "train.steps=2"))
+    bundle = load_checkpoint(ckpt)
+    name = next(k for k, v in bundle["ema"].items() if v.is_floating_point())
+    bundle["ema"][name] = torch.full_like(bundle["ema"][name], float("nan"))
+    bad = tmp_path / "nan.pt"
+    save_checkpoint(bad, {k: v for k, v in bundle.items() if k not in ("format", "versions")})
+    with pytest.raises(ValueError, match="non-finite weights"):
+        load_trained(bad)

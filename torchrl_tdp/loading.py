@@ -28,6 +28,10 @@ def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.Modul
     bundle = load_checkpoint(path)
     models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
     weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
+    bad = [k for k, v in weights.items() if v.is_floating_point() and not bool(v.isfinite().all())]
+    if bad:
+        raise ValueError(f"checkpoint {path} has non-finite weights ({bad[:3]}{'...' if len(bad) > 3 else ''}): "
+                         "its training diverged; use an earlier checkpoint")
     try:
         models.load_state_dict(weights)
     except RuntimeError as err:

@@ -103,6 +103,10 @@ class _PlanLoss(LossModule):
                 raise ValueError(f"action batch {tuple(act.shape[:-1])} differs from observation {tuple(obs.shape[:-1])}")
             parts.append(act)
         mask = segment_mask(tensordict, keys.mask, obs.shape[:-1])
+        if obs.numel() == 0:
+            raise ValueError(f"the batch is empty (observation shape {tuple(obs.shape)})")
+        if self.validate and not bool(mask.any()):
+            raise ValueError(f"the mask {keys.mask!r} marks every step of the batch as padding: nothing to learn from")
         horizon = obs.shape[-2]
         x0 = torch.cat(parts, dim=-1)
         return x0.reshape(-1, horizon, x0.shape[-1]), mask.reshape(-1, horizon), obs.shape[:-2]

@@ -201,8 +201,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         for name, key in zip(STATE_KEYS, keys):
             value = tensordict.get(key)
             spec_shape = shapes[name]
-            if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape):
-                raise ValueError(f"planner state {key} has shape {tuple(value.shape)}, expected [..., {tuple(spec_shape)}]")
+            if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape) or value.numel() != n * math.prod(spec_shape):
+                raise ValueError(
+                    f"planner state {key} has shape {tuple(value.shape)}, expected [{n} observations, *{tuple(spec_shape)}]"
+                )
             state[name] = value.reshape(n, *spec_shape).to(self.device)
         if self.validate:
             finite = torch.stack([torch.isfinite(v).all() for v in state.values() if v.is_floating_point()])

@@ -142,6 +142,9 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
         ("NaN previous reward", lambda: _step(tdp(), previous_reward=torch.full((1, 1), math.nan)), ("reward",)),
         ("NaN in the carried plans", lambda: _step(tdp(), **{"planner/plans": _nan_plans()}), ("NaN", "plans")),
         ("state without is_init", _state_without_is_init, ("is_init",)),
+        ("carried state of another batch size", lambda: tdp()._read_state(
+            TensorDict({"planner": tdp()(TensorDict({"observation": torch.zeros(2, OBS)}, [2]))["next", "planner"]}, [2]), 3),
+         ("expected [3",)),
         ("non-initial step without state", lambda: tdp()(TensorDict({"observation": torch.zeros(1, OBS),
                                                                       "is_init": torch.zeros(1, 1, dtype=torch.bool)}, [1])),
          ("make_tensordict_primer",)),
@@ -155,6 +158,8 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
         ("loss observation of the wrong size", lambda: _loss()(_batch(observation=torch.randn(4, H, OBS + 1))),
          ("observation",)),
         ("loss without actions", lambda: _loss()(_batch().exclude("action")), ("action",)),
+        ("loss on an empty batch", lambda: _loss()(_batch()[:0]), ("empty",)),
+        ("loss on an all-padding batch", lambda: _loss()(_batch(mask=torch.zeros(4, H, dtype=torch.bool))), ("padding",)),
         ("value loss without targets", lambda: ValueGuideLoss(_nets()[1], K, OBS, ACT)(_batch().exclude("value_target")),
          ("value_target",)),
         ("scalar conditioning with mixed layouts", lambda: TemporalDiffusionLoss(

@@ -6,8 +6,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import torch.distributed as dist
-import torch.multiprocessing as mp
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,24 +31,40 @@ def _loss_sum() -> LossSum:
     return LossSum(torch.nn.ModuleDict({"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}))
 
 
-def _rank(rank: int, world: int, init: str, out: str) -> None:
-    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
-    torch.manual_seed(100 + rank)  # the ranks' own weights differ: DDP must broadcast rank 0's
-    module = LossSum(torch.nn.ModuleDict({"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}))
-    if rank == 0:
-        module.load_state_dict(_loss_sum().state_dict())
-    ddp = torch.nn.parallel.DistributedDataParallel(module, broadcast_buffers=False)
-    half = _batch()[rank * B // world : (rank + 1) * B // world]
-    total, _ = ddp(half)
-    total.backward()
-    if rank == 0:
-        torch.save({k: p.grad for k, p in module.named_parameters()}, out)
-    dist.destroy_process_group()
+GRADIENT_SCRIPT = """
+import sys
+from datetime import timedelta
+
+import torch
+import torch.distributed as dist
+
+sys.path.insert(0, {tests!r})
+from test_distributed import B, InverseDynamics, InverseDynamicsLoss, LossSum, _batch, _loss_sum, ACT, OBS
+
+dist.init_process_group("gloo", timeout=timedelta(seconds=120))
+rank, world = dist.get_rank(), dist.get_world_size()
+torch.manual_seed(100 + rank)  # the ranks' own weights differ: DDP must broadcast rank 0's
+module = LossSum(torch.nn.ModuleDict({{"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}}))
+if rank == 0:
+    module.load_state_dict(_loss_sum().state_dict())
+ddp = torch.nn.parallel.DistributedDataParallel(module, broadcast_buffers=False)
+total, _ = ddp(_batch()[rank * B // world : (rank + 1) * B // world])
+total.backward()
+if rank == 0:
+    torch.save({{k: p.grad for k, p in module.named_parameters()}}, sys.argv[1])
+dist.barrier()
+dist.destroy_process_group()
+"""
 
 
 def test_two_process_gradient_equals_the_full_batch_gradient(tmp_path):
+    script = tmp_path / "gradient.py"
+    script.write_text(GRADIENT_SCRIPT.format(tests=str(Path(__file__).parent)))
     out = tmp_path / "grads.pt"
-    mp.spawn(_rank, args=(2, f"file://{tmp_path / 'rendezvous'}", str(out)), nprocs=2, join=True)
+    run = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+                          str(script), str(out)], env={**os.environ, "OMP_NUM_THREADS": "1"},
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
     averaged = torch.load(out)
     single = _loss_sum()
     total, _ = single(_batch())

@@ -72,9 +72,12 @@ def train(cfg: DictConfig) -> Path:
         if dist_info.is_main:
             with RunLock(Path(cfg.run_dir)):
                 dist.barrier()  # the others start once the lock is held
-                return _train(cfg, dist_info)
-        dist.barrier()
-        return _train(cfg, dist_info)
+                path = _train(cfg, dist_info)
+        else:
+            dist.barrier()
+            path = _train(cfg, dist_info)
+        dist.barrier()  # no rank leaves while another still trains or writes
+        return path
     finally:
         dist.destroy_process_group()
 

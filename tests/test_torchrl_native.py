@@ -199,7 +199,7 @@ def test_host_syncs_per_decision_and_loss_step():
     loss(td)  # builds the level table once
     with HostSyncs() as syncs:
         loss(td)
-    assert syncs.count == 2  # observation and action finiteness
+    assert syncs.count == 3  # observation and action finiteness, a mask with some valid step
     fast = TemporalDiffusionLoss(loss.denoiser, T_K, T_OBS, T_ACT, validate=False)
     fast(td)
     with HostSyncs() as syncs:

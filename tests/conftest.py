@@ -1,9 +1,14 @@
 import pytest
-import torch
+
+from torchrl_tdp.data.generate import generate_pointmaze
 
 
-@pytest.fixture(autouse=True)
-def _seed_and_threads():
-    torch.manual_seed(0)
-    torch.set_num_threads(1)
-    yield
+@pytest.fixture(scope="module")
+def maze_data(tmp_path_factory):
+    """A tiny PointMaze UMaze dataset (1000 steps), with MINARI_DATASETS_PATH pointing at it for the module."""
+    root = tmp_path_factory.mktemp("minari")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MINARI_DATASETS_PATH", str(root))
+    generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
+    yield root
+    mp.undo()

@@ -4,7 +4,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 import torch
 from tensordict import TensorDict
 
@@ -83,28 +82,16 @@ def _torchrun(run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subpr
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
 
 
-@pytest.fixture(scope="module")
-def minari_root(tmp_path_factory):
-    from torchrl_tdp.data.generate import generate_pointmaze
-
-    root = tmp_path_factory.mktemp("minari")
-    mpatch = pytest.MonkeyPatch()
-    mpatch.setenv("MINARI_DATASETS_PATH", str(root))
-    generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
-    mpatch.undo()
-    return root
-
-
-def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tmp_path, minari_root):
+def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tmp_path, maze_data):
     run = tmp_path / "run"
-    first = _torchrun(run, minari_root, 2, "train.steps=2")
+    first = _torchrun(run, maze_data, 2, "train.steps=2")
     assert first.returncode == 0, first.stderr[-3000:]
     bundle = load_checkpoint(run / "checkpoint.pt")
     assert bundle["step"] == 2 and bundle["world_size"] == 2 and len(bundle["rng_states"]) == 2
     # the ranks sampled different segments, so their RNG streams differ
     assert not torch.equal(bundle["rng_states"][0], bundle["rng_states"][1])
-    resumed = _torchrun(run, minari_root, 2, "train.steps=4")
+    resumed = _torchrun(run, maze_data, 2, "train.steps=4")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
-    other = _torchrun(run, minari_root, 1, "train.steps=6")
+    other = _torchrun(run, maze_data, 1, "train.steps=6")
     assert other.returncode != 0 and "trained by 2 processes" in other.stderr

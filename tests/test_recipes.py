@@ -29,16 +29,6 @@ TINY = [
 ]
 
 
-@pytest.fixture(scope="module")
-def maze_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("minari")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("MINARI_DATASETS_PATH", str(root))
-    generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
-    yield root
-    mp.undo()
-
-
 def config(run_dir, *overrides):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         return compose("config", overrides=[*TINY, f"run_dir={run_dir}", *overrides])

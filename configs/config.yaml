@@ -15,6 +15,7 @@ dataset:
   discount: 0.99
   termination_penalty: ${task.termination_penalty}
   reward_scale: 1.0
+  value_horizon: ${task.value_horizon}  # the value guide's target: return over this many steps (null: to the episode's end)
   download: false
 
 loss:

@@ -102,6 +102,12 @@ def test_value_targets_on_three_step_toy():
     assert g.tolist() == pytest.approx([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3, 5 + 0.5 * 7, 7])
     g = discounted_returns(reward, episode, terminated, 0.5, termination_penalty=-100)
     assert g.tolist() == pytest.approx([1 + 1 + 0.25 * -97, 2 + 0.5 * -97, -97, 8.5, 7])
+    g = discounted_returns(reward, episode, terminated, 0.5, horizon=2)
+    assert g.tolist() == pytest.approx([1 + 0.5 * 2, 2 + 0.5 * 3, 3, 5 + 0.5 * 7, 7])
+    g = discounted_returns(reward, episode, terminated, 0.5, horizon=1)
+    assert g.tolist() == pytest.approx(reward.tolist())
+    with pytest.raises(ValueError, match="return horizon"):
+        discounted_returns(reward, episode, terminated, 0.5, horizon=0)
 
 
 @pytest.mark.parametrize("maze", ["umaze", "medium"])

@@ -77,15 +77,17 @@ def make_planner(
     """A planner of ``planner_cfg['type']`` running the trained ``models``.
 
     With ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed
-    either network a noise-level layout that training never produced.
+    either network a noise-level layout that training never produced. ``overrides`` replace
+    settings of ``planner_cfg``; ``guide`` may be ``None`` (unguided), a mapping or a
+    :class:`GuideConfig`.
     """
     options = {k: v for k, v in dict(planner_cfg).items() if k not in ("type", "guide")}
+    guide_cfg = overrides.pop("guide", planner_cfg.get("guide", {}))
     options.update(overrides)
     kind = planner_cfg.get("type", "tdp")
     if kind not in PLANNER_TYPES:
         raise ValueError(f"unknown planner type {kind!r}: expected one of {sorted(PLANNER_TYPES)}")
-    guide_cfg = planner_cfg.get("guide", {})
-    guide = None if guide_cfg is None else GuideConfig(**dict(guide_cfg))
+    guide = guide_cfg if guide_cfg is None or isinstance(guide_cfg, GuideConfig) else GuideConfig(**dict(guide_cfg))
     if kind == "tdp":
         options.setdefault("kappa", model_cfg["kappa"])
     networks = (models["denoiser"],) if kind == "dd" else (models["denoiser"], models["value"])

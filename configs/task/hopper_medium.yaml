@@ -7,3 +7,4 @@ termination_penalty: -100.0
 replan_threshold: 10.0   # not yet calibrated on these tasks: read criterion_quantiles in evaluate's results.json
 returns_scale: 400.0      # Decision Diffuser's condition = return-to-go / returns_scale
 dd_target_return: 350.0   # Decision Diffuser conditions on this return-to-go (about the data's q99)
+value_horizon: null

@@ -5,3 +5,4 @@ termination_penalty: null
 replan_threshold: 0.5   # q99 of the value criterion on umaze rollouts was 0.36-0.58
 returns_scale: 40.0      # Decision Diffuser's condition = return-to-go / returns_scale
 dd_target_return: 36.0   # Decision Diffuser conditions on this return-to-go (about the data's q99)
+value_horizon: null

@@ -111,9 +111,10 @@ def validate_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if not ok(value):
             raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
-    max_steps = cfg.evaluate.max_steps
-    if max_steps is not None and not _integer(1)[0](max_steps):
-        raise ValueError(f"config evaluate.max_steps={max_steps!r} is invalid: expected null or an integer >= 1")
+    for key in ("evaluate.max_steps", "dataset.value_horizon"):
+        value = OmegaConf.select(cfg, key)
+        if value is not None and not _integer(1)[0](value):
+            raise ValueError(f"config {key}={value!r} is invalid: expected null or an integer >= 1")
     if cfg.loss.layout not in LAYOUTS:
         raise ValueError(f"config loss.layout={cfg.loss.layout!r} is invalid: expected one of {LAYOUTS}")
     if cfg.loss.layout != "uniform":
@@ -142,7 +143,7 @@ def make_dataset(cfg: DictConfig, data: OfflineData) -> SegmentDataset:
     return SegmentDataset(
         data, horizon=cfg.profile.horizon, batch_size=cfg.train.batch_size, normalizer=cfg.dataset.normalizer,
         discount=cfg.dataset.discount, termination_penalty=cfg.dataset.termination_penalty,
-        reward_scale=cfg.dataset.reward_scale,
+        reward_scale=cfg.dataset.reward_scale, value_horizon=cfg.dataset.value_horizon,
     )
 
 

@@ -116,12 +116,16 @@ def discounted_returns(
     terminated: torch.Tensor,
     discount: float,
     termination_penalty: float | None = None,
+    horizon: int | None = None,
 ) -> torch.Tensor:
-    """Return-to-go ``G_t = sum_k discount^k r_{t+k}`` to the end of each episode, ``[N]``.
+    """Return-to-go ``G_t = sum_k discount^k r_{t+k}`` to the end of each episode, ``[N]``,
+    or over the next ``horizon`` steps only (``k < horizon``, cut at the episode's end).
 
     ``termination_penalty`` is added to the reward of steps that terminate an episode (Diffuser
     uses -100 on locomotion); truncated episodes are not bootstrapped.
     """
+    if horizon is not None and (int(horizon) != horizon or horizon < 1):
+        raise ValueError(f"the return horizon must be an integer >= 1 (or None: to the episode's end), got {horizon}")
     r = reward.reshape(-1).double().numpy().copy()
     ep = episode.reshape(-1).numpy()
     if termination_penalty is not None:
@@ -133,6 +137,13 @@ def discounted_returns(
             running = 0.0
         running = r[t] + discount * running
         out[t] = running
+    if horizon is not None and horizon < len(r):
+        # G^N_t = G_t - discount^N G_{t+N} where step t + N is still in the episode
+        same = np.zeros(len(r), dtype=bool)
+        same[:-horizon] = ep[horizon:] == ep[:-horizon]
+        tail = np.zeros_like(out)
+        tail[:-horizon] = out[horizon:]
+        out = out - np.where(same, discount**horizon * tail, 0.0)
     return torch.from_numpy(out).float()
 
 
@@ -161,7 +172,7 @@ class SegmentDataset:
     ``MinariExperienceReplay`` / ``D4RLExperienceReplay`` or their TensorDicts). The buffer stores
     normalized ``observation`` and ``action``, the per-step return-to-go ``value_target [N, 1]``
     (rewards times ``reward_scale``, discounted by ``discount``, plus ``termination_penalty`` on
-    terminal steps) and ``episode``; it samples ``[batch_size, horizon]`` segments with a
+    terminal steps, to the episode's end or over ``value_horizon`` steps) and ``episode``; it samples ``[batch_size, horizon]`` segments with a
     ``mask``. TDP_Inv reads the same segments and ignores ``action`` in its diffusion loss
     (``states_only=True``).
     """
@@ -176,6 +187,7 @@ class SegmentDataset:
         discount: float = 0.99,
         termination_penalty: float | None = None,
         reward_scale: float = 1.0,
+        value_horizon: int | None = None,
         generator: torch.Generator | None = None,
     ):
         t = flat_steps(data)
@@ -186,7 +198,8 @@ class SegmentDataset:
         self.obs_normalizer = Normalizer.fit(t["observation"], normalizer)
         self.action_normalizer = Normalizer.fit(t["action"], normalizer)
         values = discounted_returns(
-            t["next", "reward"] * reward_scale, t["episode"], t["next", "terminated"], discount, termination_penalty
+            t["next", "reward"] * reward_scale, t["episode"], t["next", "terminated"], discount, termination_penalty,
+            value_horizon,
         )
         steps = TensorDict(
             {

@@ -253,3 +253,27 @@ def test_guidance_pushes_towards_higher_value():
     a, _ = reverse_step(denoiser, sched, x, lv, nxt, generator=g1)
     b, _ = reverse_step(denoiser, sched, x, lv, nxt, value_fn=value_fn, guide=GuideConfig(scale=1.0, t_stopgrad=2), generator=g2)
     assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("apply_to", ["input", "mean"])
+def test_guidance_shift_reaches_the_sample_as_its_closed_form(apply_to):
+    """Linear J (grad = 1 everywhere), an x0-denoiser that always predicts 0: the guided sample
+    differs from the unguided one (same noise) by ``n * scale * var`` added to the mean (``mean``)
+    or by that shift times the posterior's coefficient on ``x_l`` (``input``)."""
+    sched = DiffusionSchedule(10)
+    value_fn = lambda x, levels: x.sum(dim=(1, 2)).unsqueeze(-1)  # noqa: E731
+    zero = lambda x, levels: torch.zeros_like(x)  # noqa: E731
+    x = torch.randn(4, 3, 2)
+    lv, nxt = torch.full((3,), 6), torch.full((3,), 5)
+    guide = GuideConfig(scale=0.5, n_guide_steps=3, t_stopgrad=0, apply_to=apply_to)
+    plain, _ = reverse_step(zero, sched, x, lv, nxt, prediction="x0", generator=torch.Generator().manual_seed(1))
+    guided, _ = reverse_step(zero, sched, x, lv, nxt, prediction="x0", value_fn=value_fn, guide=guide,
+                             generator=torch.Generator().manual_seed(1))
+    _, var = sched.posterior(x, x, lv, nxt)
+    shift = 3 * 0.5 * var
+    if apply_to == "input":
+        coef_x, _ = sched.posterior(torch.zeros_like(x), torch.ones_like(x), lv, nxt)  # mean of x0=0, x=1
+        shift = coef_x * shift
+    torch.testing.assert_close(guided - plain, shift.expand_as(x), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="apply_to"):
+        GuideConfig(apply_to="output")

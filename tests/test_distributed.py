@@ -1,4 +1,5 @@
 """Data-parallel training on torch.distributed (gloo on CPUs), as torchrun runs it."""
+import json
 import os
 import subprocess
 import sys
@@ -95,3 +96,32 @@ def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tm
     assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
     other = _torchrun(run, maze_data, 1, "train.steps=6")
     assert other.returncode != 0 and "trained by 2 processes" in other.stderr
+
+
+def _evaluate(run_dir: Path, minari: Path, nproc: int, out: Path) -> subprocess.CompletedProcess:
+    script = str(ROOT / "sota-implementations" / "tdp" / "evaluate.py")
+    launcher = ["-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}"] if nproc > 1 else []
+    cmd = [sys.executable, *launcher, script, f"run_dir={run_dir}", f"evaluate.out_dir={out}", "logger.backend=none",
+           "device=cpu", "train.threads=1", "profile.horizon=8", "profile.num_steps=8", "profile.num_candidates=2",
+           "profile.top_m=1", "evaluate.episodes=3", "evaluate.num_envs=1", "evaluate.max_steps=12",
+           "evaluate.planners=[tdp,diffuser]", "evaluate.plot_steps=[0]"]
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(minari), "OMP_NUM_THREADS": "1"}
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_two_process_evaluation_equals_the_single_process_one(tmp_path, maze_data):
+    run = tmp_path / "run"
+    trained = _torchrun(run, maze_data, 1, "train.steps=2")
+    assert trained.returncode == 0, trained.stderr[-3000:]
+    single = _evaluate(run, maze_data, 1, tmp_path / "single")
+    assert single.returncode == 0, single.stderr[-3000:]
+    sharded = _evaluate(run, maze_data, 2, tmp_path / "sharded")
+    assert sharded.returncode == 0, sharded.stderr[-3000:]
+    one, two = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("single", "sharded"))
+    assert one.keys() == two.keys() and one["results"].keys() == two["results"].keys() == {"tdp", "diffuser"}
+    for name in one["results"]:
+        a, b = one["results"][name], two["results"][name]
+        assert a.keys() == b.keys()
+        assert len(a["returns"]) == 3 and a["returns"] == b["returns"]  # 3 rounds: rank 0 ran two, rank 1 one
+        assert a["denoise_steps_per_decision"] == b["denoise_steps_per_decision"]
+    assert (tmp_path / "sharded" / "table.md").exists()

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -46,6 +46,90 @@ def _first_episode(done: torch.Tensor) -> torch.Tensor:
     return index.min(dim=1).values
 
 
+def run_rounds(
+    env: EnvBase,
+    planner,
+    rounds: Sequence[int],
+    num_episodes: int,
+    max_steps: int,
+    seed: int = 0,
+    keep_rollouts: bool = False,
+    progress: str | None = None,
+) -> list[dict[str, Any]]:
+    """Run evaluation rounds ``rounds`` (indices into ``ceil(num_episodes / E)`` rounds of ``E``
+    batched envs) and return one record per round.
+
+    Round ``r`` seeds the envs with ``seed + 1000 r`` and torch (the planners' sampling noise)
+    with the same number, and keeps the first episode of its first ``min(E, num_episodes - r E)``
+    envs, so a round's outcome does not depend on which process runs it or what ran before.
+    """
+    batch = env.batch_size.numel() if len(env.batch_size) else 1
+    bar = tqdm(total=len(rounds) * max_steps, desc=progress, unit="step") if progress else None
+    records = []
+    for r in rounds:
+        timed = TimedPolicy(planner, bar, batch)
+        env.set_seed(seed + 1000 * r)
+        torch.manual_seed(seed + 1000 * r)
+        td = env.rollout(max_steps, timed, break_when_any_done=False)
+        td = td.reshape(batch, -1)
+        done = td["next", "done"].reshape(batch, -1)
+        end = _first_episode(done)
+        record = {"round": r, "returns": [], "lengths": [], "calls": [], "intervals": [], "criteria": [],
+                  "seconds": timed.seconds, "batch": batch}
+        for e in range(min(batch, num_episodes - r * batch)):
+            n = int(end[e]) + 1
+            ep = td[e, :n]
+            record["returns"].append(float(ep["next", "episode_reward"][-1]))
+            record["lengths"].append(n)
+            record["calls"].extend(ep["planner", "denoise_steps"].reshape(-1).tolist())
+            record["intervals"].append(n / max(int(ep["planner", "replanned"].sum()), 1))
+            if ("planner", "criterion") in ep.keys(include_nested=True):
+                values = ep["planner", "criterion"].reshape(-1)
+                record["criteria"].extend(values[~values.isnan()].tolist())
+        if keep_rollouts:
+            record["rollout"] = td
+        records.append(record)
+    if bar is not None:
+        bar.close()
+    return records
+
+
+def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float, float] | None = None) -> dict[str, Any]:
+    """The evaluation result of round records (from one process or gathered from several):
+    episodes in round order, so a sharded evaluation gives the single-process ``returns``."""
+    records = sorted(records, key=lambda rec: rec["round"])
+    returns = [x for rec in records for x in rec["returns"]]
+    if not returns:
+        raise ValueError("no evaluation episodes: num_episodes must be >= 1")
+    seconds = np.asarray([x for rec in records for x in rec["seconds"]])
+    batch = records[0]["batch"]
+    returns_np = np.asarray(returns)
+    result = {
+        "episodes": len(returns),
+        "return_mean": float(returns_np.mean()),
+        "return_se": float(returns_np.std(ddof=1) / math.sqrt(len(returns))) if len(returns) > 1 else 0.0,
+        "episode_length_mean": float(np.mean([x for rec in records for x in rec["lengths"]])),
+        "decision_latency_s": float(np.median(seconds)),
+        "decision_latency_mean_s": float(seconds.mean()),
+        "decisions_per_s": float(batch * len(seconds) / seconds.sum()),
+        "batch_envs": batch,
+        "denoise_steps_per_decision": float(np.mean([x for rec in records for x in rec["calls"]])),
+        "replan_interval": float(np.mean([x for rec in records for x in rec["intervals"]])),
+        "returns": returns,
+    }
+    criteria = torch.tensor([x for rec in records for x in rec["criteria"]])
+    if criteria.numel():
+        # where to set a replanning threshold: the criterion's quantiles on these rollouts
+        qs = torch.tensor([0.5, 0.9, 0.95, 0.99])
+        result["criterion_quantiles"] = dict(zip(("q50", "q90", "q95", "q99"), torch.quantile(criteria, qs).tolist()))
+    if ref_scores is not None:
+        scores = normalized_score(returns_np, *ref_scores)
+        result["ref_scores"] = list(ref_scores)
+        result["score_mean"] = float(scores.mean())
+        result["score_se"] = float(scores.std(ddof=1) / math.sqrt(len(scores))) if len(scores) > 1 else 0.0
+    return result
+
+
 def evaluate_planner(
     env: EnvBase,
     planner,
@@ -55,65 +139,31 @@ def evaluate_planner(
     seed: int = 0,
     keep_rollouts: bool = False,
     progress: str | None = None,
+    shard: tuple[int, int] = (0, 1),
 ) -> dict[str, Any]:
     """Roll ``planner`` out until ``num_episodes`` episodes (first episode of each env per round).
 
     ``env`` may be batched (``SerialEnv``/``ParallelEnv`` of ``E`` envs): each round runs
     ``max_steps`` steps on all of them and keeps each env's first episode. ``progress``: a
     label for a tqdm bar over env steps (with decisions/s); ``None`` shows none.
+
+    ``shard=(rank, world_size)`` inside a ``torch.distributed`` job (e.g. torchrun): this process
+    runs rounds ``rank, rank + world_size, ...`` and the records of all processes are gathered, so
+    every process returns the result a single process would (the same ``returns``; latencies
+    are those of all processes' decisions, ``decisions_per_s`` per process).
     """
+    rank, world_size = shard
     batch = env.batch_size.numel() if len(env.batch_size) else 1
-    rounds = math.ceil(num_episodes / batch)
-    bar = tqdm(total=rounds * max_steps, desc=progress, unit="step") if progress else None
-    timed = TimedPolicy(planner, bar, batch)
-    returns, lengths, calls, intervals, criteria, rollouts = [], [], [], [], [], []
-    for r in range(rounds):
-        env.set_seed(seed + 1000 * r)
-        td = env.rollout(max_steps, timed, break_when_any_done=False)
-        td = td.reshape(batch, -1)
-        done = td["next", "done"].reshape(batch, -1)
-        end = _first_episode(done)
-        for e in range(batch):
-            if len(returns) == num_episodes:
-                break
-            n = int(end[e]) + 1
-            ep = td[e, :n]
-            returns.append(float(ep["next", "episode_reward"][-1]))
-            lengths.append(n)
-            calls.extend(ep["planner", "denoise_steps"].reshape(-1).tolist())
-            replans = int(ep["planner", "replanned"].sum())
-            intervals.append(n / max(replans, 1))
-            if ("planner", "criterion") in ep.keys(include_nested=True):
-                values = ep["planner", "criterion"].reshape(-1)
-                criteria.append(values[~values.isnan()])
-        if keep_rollouts:
-            rollouts.append(td)
-    if bar is not None:
-        bar.close()
-    seconds = np.asarray(timed.seconds)
-    returns_np = np.asarray(returns)
-    result = {
-        "episodes": len(returns),
-        "return_mean": float(returns_np.mean()),
-        "return_se": float(returns_np.std(ddof=1) / math.sqrt(len(returns))) if len(returns) > 1 else 0.0,
-        "episode_length_mean": float(np.mean(lengths)),
-        "decision_latency_s": float(np.median(seconds)),
-        "decision_latency_mean_s": float(seconds.mean()),
-        "decisions_per_s": float(batch * len(seconds) / seconds.sum()),
-        "batch_envs": batch,
-        "denoise_steps_per_decision": float(np.mean(calls)),
-        "replan_interval": float(np.mean(intervals)),
-        "returns": returns,
-    }
-    if criteria and sum(c.numel() for c in criteria):
-        # where to set a replanning threshold: the criterion's quantiles on these rollouts
-        qs = torch.tensor([0.5, 0.9, 0.95, 0.99])
-        result["criterion_quantiles"] = dict(zip(("q50", "q90", "q95", "q99"), torch.quantile(torch.cat(criteria), qs).tolist()))
-    if ref_scores is not None:
-        scores = normalized_score(returns_np, *ref_scores)
-        result["ref_scores"] = list(ref_scores)
-        result["score_mean"] = float(scores.mean())
-        result["score_se"] = float(scores.std(ddof=1) / math.sqrt(len(scores))) if len(scores) > 1 else 0.0
+    rounds = range(rank, math.ceil(num_episodes / batch), world_size)
+    records = run_rounds(env, planner, rounds, num_episodes, max_steps, seed, keep_rollouts, progress)
+    rollouts = [rec.pop("rollout") for rec in records if "rollout" in rec]
+    if world_size > 1:
+        import torch.distributed as dist
+
+        gathered: list[list[dict]] = [None] * world_size  # type: ignore[list-item]
+        dist.all_gather_object(gathered, records)
+        records = [rec for part in gathered for rec in part]
+    result = summarize_rounds(records, ref_scores)
     if keep_rollouts:
         result["rollouts"] = rollouts
     return result

@@ -1,7 +1,10 @@
 """Evaluate planners on one trained model: score, decision frequency, denoising calls, replanning.
 
     python sota-implementations/tdp/evaluate.py evaluate.planners=[tdp,diffuser,ddim,warm_start]
+    torchrun --nproc_per_node 4 sota-implementations/tdp/evaluate.py   # the rounds shared by 4 processes
 
+Under torchrun each process runs every ``world_size``-th round of ``evaluate.num_envs`` envs
+and rank 0 gathers them: the returns equal a single process's (each round is seeded on its own).
 Writes ``<evaluate.out_dir>/results.json``, a markdown table, and plots (returns with
 replanning events; for mazes the carried plans over the maze at ``evaluate.plot_steps``).
 """
@@ -19,8 +22,10 @@ from omegaconf import DictConfig
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    Distributed,
     check_writable,
     close_logger,
+    init_distributed,
     make_eval_env,
     make_logger,
     make_planners,
@@ -71,15 +76,30 @@ def _maze_snapshots(td, steps, obs_norm) -> list:
 
 def evaluate(cfg: DictConfig) -> dict[str, dict]:
     validate_config(cfg)
+    dist_info = init_distributed(cfg)
+    try:
+        return _evaluate(cfg, dist_info)
+    finally:
+        if dist_info.world_size > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+            dist.destroy_process_group()
+
+
+def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     torch.set_num_threads(cfg.train.threads)
     seed_everything(cfg.seed)
+    main = dist_info.is_main
     out_dir = Path(cfg.evaluate.out_dir)
-    check_writable(out_dir)  # before any rollout, not after all of them
+    if main:
+        check_writable(out_dir)  # before any rollout, not after all of them
     bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
     probe = make_eval_env(bundle, num_envs=1)
     action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
     probe.close()
-    planners = make_planners(cfg, list(cfg.evaluate.planners), models, bundle, obs_norm, act_norm, action_spec)
+    planners = make_planners(cfg, list(cfg.evaluate.planners), models, bundle, obs_norm, act_norm, action_spec,
+                             device=dist_info.device)
     max_steps = cfg.evaluate.max_steps or spec.get("max_episode_steps") or 1000
     ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
     is_maze = spec["id"].startswith("PointMaze")
@@ -93,19 +113,24 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     for name, planner in planners.items():
         start = time.perf_counter()
         env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
-        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=True,
-                                  progress=f"evaluate {name}")
+        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
+                                  progress=f"evaluate {name}" if main else None,
+                                  shard=(dist_info.rank, dist_info.world_size))
         env.close()
+        result["seconds"] = time.perf_counter() - start
+        results[name] = result
+        if not main:
+            continue
         td = result.pop("rollouts")[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
         curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
                         "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
         if is_maze:
             snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
-        result["seconds"] = time.perf_counter() - start
-        results[name] = result
         write_results()  # each planner's result lands as soon as it exists
         print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
               f"({result['seconds']:.0f}s)")
+    if not main:
+        return results
     table = format_table(results)
     (out_dir / "table.md").write_text(table + "\n")
     plots = [plot_returns(out_dir / "returns.png", curves)]

@@ -293,12 +293,14 @@ def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int 
     return env
 
 
-def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, action_spec) -> dict[str, Any]:
-    """The planners ``names`` of ``cfg.planners`` on the trained models, on ``cfg.device``."""
+def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, action_spec,
+                  device: torch.device | None = None) -> dict[str, Any]:
+    """The planners ``names`` of ``cfg.planners`` on the trained models, on ``device`` (default
+    ``cfg.device``)."""
     unknown = [n for n in names if n not in cfg.planners]
     if unknown:
         raise KeyError(f"unknown planners {unknown}: configured ones are {sorted(cfg.planners)}")
-    device = resolve_device(cfg.device)
+    device = device or resolve_device(cfg.device)
     return {
         name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
                            loss_cfg=bundle["config"]["loss"],

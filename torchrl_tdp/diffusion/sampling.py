@@ -13,12 +13,19 @@ Network = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """A network ``(x [B, T, D], levels [B, T]) -> output``."""
 
 
+GUIDE_TARGETS = ("input", "mean")
+
+
 @dataclass
 class GuideConfig:
-    """Value-gradient guidance as in Diffuser's ``n_step_guided_p_sample``.
+    """Value-gradient guidance.
 
-    ``x <- x + scale * var_l * grad_x J(x, l)`` repeated ``n_guide_steps`` times before the
-    denoising step (``var_l`` the posterior variance when ``scale_grad_by_std``). Positions at
+    Each of ``n_guide_steps`` steps computes ``g = scale * var_l * grad_x J(x + shift, l)``
+    (``var_l`` the posterior variance when ``scale_grad_by_std``) and adds it to ``shift``.
+    ``apply_to="input"`` (Diffuser's ``n_step_guided_p_sample``) shifts the denoiser's input
+    ``x_l`` before the denoising call, so the shift reaches the sample through the denoiser;
+    ``"mean"`` (the paper's eq. 1, classifier guidance: ``mu + scale * Sigma * grad J``) leaves
+    the denoiser's input alone and adds the shift to the posterior mean. Positions at
     ``level <= t_stopgrad`` get no gradient (Diffuser's ``t < t_stopgrad`` with 0-based ``t``).
     """
 
@@ -26,6 +33,7 @@ class GuideConfig:
     n_guide_steps: int = 2
     t_stopgrad: int = 2
     scale_grad_by_std: bool = True
+    apply_to: str = "input"
 
     def __post_init__(self):
         if not math.isfinite(self.scale) or self.scale < 0:
@@ -34,6 +42,8 @@ class GuideConfig:
             raise ValueError(f"n_guide_steps must be an integer >= 0, got {self.n_guide_steps}")
         if int(self.t_stopgrad) != self.t_stopgrad or self.t_stopgrad < 0:
             raise ValueError(f"t_stopgrad must be an integer >= 0, got {self.t_stopgrad}")
+        if self.apply_to not in GUIDE_TARGETS:
+            raise ValueError(f"unknown guide apply_to {self.apply_to!r}: expected one of {GUIDE_TARGETS}")
 
 
 def value_and_grad(value_fn: Network, x: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,14 +92,20 @@ def reverse_step(
     next_levels = next_levels.expand(batch_shape)
     moving = (next_levels < levels).unsqueeze(-1)
     _, post_var = schedule.posterior(x, x, levels, next_levels, validate)
-    values = None
+    values, shift = None, None
     if guide is not None and value_fn is not None and guide.n_guide_steps > 0:
         guided = moving & (levels > guide.t_stopgrad).unsqueeze(-1)
+        x_unguided, shift = x, torch.zeros_like(x)
         for _ in range(guide.n_guide_steps):
             values, grad = value_and_grad(value_fn, x, levels)
             if guide.scale_grad_by_std:
                 grad = post_var * grad
             x = condition(x + guide.scale * grad * guided)
+            shift = x - x_unguided
+        if guide.apply_to == "mean":
+            x = x_unguided
+        else:
+            shift = None
     with torch.no_grad():
         out = denoiser(x, levels)
     if prediction == "epsilon":
@@ -112,6 +128,8 @@ def reverse_step(
         x_next = x_next + sigma2.sqrt() * noise
     else:
         raise ValueError(f"unknown sampler {sampler!r}: expected 'ddpm' or 'ddim'")
+    if shift is not None:
+        x_next = x_next + shift
     return condition(torch.where(moving, x_next, x)), values
 
 

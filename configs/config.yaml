@@ -65,6 +65,16 @@ planners:
     interval: ${planners.tdp.interval}
     gamma: ${dataset.discount}
     guide: null
+  bc:                    # behaviour cloning: the same model sampling one unguided plan (nothing to choose from)
+    type: tdp
+    triangular: ${planners.tdp.triangular}
+    num_candidates: 1
+    top_m: 1
+    replan: ${planners.tdp.replan}
+    threshold: ${planners.tdp.threshold}
+    interval: ${planners.tdp.interval}
+    gamma: ${dataset.discount}
+    guide: null
   diffuser:
     type: diffuser
     num_candidates: ${profile.num_candidates}
@@ -101,7 +111,7 @@ guide:
 
 evaluate:
   checkpoint: ${run_dir}/checkpoint.pt
-  planners: [tdp, unguided, diffuser]
+  planners: [tdp, unguided, bc, diffuser]
   episodes: ${profile.eval_episodes}
   num_envs: ${profile.eval_envs}
   max_steps: null        # default: the dataset's evaluation episode length

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from torchrl_tdp.data import Normalizer, SegmentDataset, discounted_returns, load_offline_data, make_segment_buffer
 from torchrl_tdp.data.generate import generate_pointmaze
 from torchrl_tdp.data.offline import OfflineData
-from torchrl_tdp.data.pointmaze import WaypointController, make_pointmaze
+from torchrl_tdp.data.pointmaze import GOAL_RADIUS, WaypointController, collect_episode, make_pointmaze
 
 
 @pytest.fixture()
@@ -183,3 +183,22 @@ def test_failed_or_killed_overwrite_keeps_the_old_dataset(small_umaze, minari_ro
     generate_pointmaze("umaze", total_steps=600, episode_steps=300, ref_episodes=1, progress=False, overwrite=True, seed=5)
     assert load_offline_data("minari:tdp/pointmaze/umaze-dense-v0").transitions.numel() == 600
     assert not list(minari_root.glob(".staging-*"))
+
+
+def test_dwell_data_stays_on_each_goal_at_most_max_dwell_steps():
+    import numpy as np
+
+    env = make_pointmaze("umaze", continuing=True, reset_target=False, max_episode_steps=600)
+    controller = WaypointController.for_env(env, action_noise=0.1)
+    buffers, goals = collect_episode(env, controller, 600, seed=3, rng=np.random.default_rng(0), max_dwell=20)
+    obs = buffers["observations"]
+    goal, xy = obs["desired_goal"], obs["achieved_goal"]
+    changes = np.flatnonzero(np.any(goal[1:] != goal[:-1], axis=1)) + 1
+    assert goals >= 3 and len(changes) >= goals - 1
+    near = np.linalg.norm(xy - goal, axis=1) <= GOAL_RADIUS
+    start = 0
+    for change in changes:
+        arrival = start + int(np.argmax(near[start:change]))
+        assert near[arrival], "a goal was redrawn before the agent reached it"
+        assert change - arrival <= 20 + 1  # stayed 0..max_dwell steps, then the next goal
+        start = change

@@ -116,23 +116,26 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     cfg = config(tmp_path, "train.steps=2")
     ckpt = train_recipe.train(cfg)
     results = evaluate_recipe.evaluate(cfg)
-    assert set(results) == {"tdp", "unguided", "diffuser"}
+    assert set(results) == {"tdp", "unguided", "bc", "diffuser"}
+    assert results["bc"]["denoise_steps_per_decision"] >= 1
     assert results["diffuser"]["denoise_steps_per_decision"] == 8
     out = Path(cfg.evaluate.out_dir)
     assert (out / "results.json").exists() and (out / "returns.png").exists() and (out / "plans.png").exists()
     table = (out / "table.md").read_text()
-    assert "| tdp |" in table and "Δ vs unguided (paired)" in table
+    assert "| tdp |" in table and "Δ vs unguided (paired)" in table and "Δ vs bc (paired)" in table
     lines = demo_recipe.verdict(results).split("\n")
     assert [line.split(":")[0] for line in lines] == ["speed-up", "[demo] TDP vs Diffuser", "[demo] guided vs unguided",
-                                                      "[demo] guided vs unguided"]
+                                                      "[demo] guided vs unguided", "[demo] planning vs behaviour cloning"]
     # the library's loading path builds the same planners outside the recipes
     planner = load_planner(ckpt, "unguided", num_candidates=2, top_m=1)
     assert planner.guide is None and planner.num_candidates == 2 and planner.eval_env_spec["id"].startswith("PointMaze")
+    assert load_planner(ckpt, "tdp", guide=None).guide is None
+    assert load_planner(ckpt, "tdp", guide={"scale": 3.0, "apply_to": "mean"}).guide.scale == 3.0
     with pytest.raises(KeyError, match="configures no planner"):
         load_planner(ckpt, "nope")
 
 
-@pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_medium", "pointmaze_large",
+@pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_umaze_dwell", "pointmaze_medium", "pointmaze_large",
                                   "hopper_medium", "walker2d_medium", "halfcheetah_medium"])
 @pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd"])
 def test_every_task_and_profile_composes(task, profile):
@@ -278,3 +281,17 @@ def test_checkpoint_with_non_finite_weights_is_refused(maze_data, tmp_path):
     save_checkpoint(bad, {k: v for k, v in bundle.items() if k not in ("format", "versions")})
     with pytest.raises(ValueError, match="non-finite weights"):
         load_trained(bad)
+
+
+def test_gpu_check_script_smoke_runs_on_the_cpu(maze_data, tmp_path):
+    import subprocess
+
+    out = tmp_path / "gpu_check"
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(maze_data), "OUT": str(out), "PYTHON": sys.executable,
+           "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--smoke"], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    table = (out / "table.md").read_text()
+    for row in ("| tdp_average |", "| diffuser |", "| decision_diffuser |", "| diffuser_k20 |"):
+        assert row in table

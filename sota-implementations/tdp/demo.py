@@ -22,8 +22,9 @@ from torchrl_tdp.evaluation import paired_difference  # noqa: E402
 
 
 def verdict(results: dict) -> str:
-    """Says plainly, in three lines: TDP's speed-up over Diffuser, TDP's score against Diffuser's,
-    and whether value guidance beat the same model unguided (paired over the shared episodes)."""
+    """Says plainly: TDP's speed-up over Diffuser, TDP's score against Diffuser's, whether value
+    guidance beat the same model unguided, and whether planning beat behaviour cloning (the same
+    model sampling one unguided plan); differences paired over the shared episodes."""
     tdp, diffuser = results["tdp"], results["diffuser"]
     speedup = tdp["decisions_per_s"] / diffuser["decisions_per_s"]
     key = "score_mean" if "score_mean" in tdp else "return_mean"
@@ -40,6 +41,11 @@ def verdict(results: dict) -> str:
             lines.append(f"guided vs unguided: {name} {'BEATS' if beats else 'does NOT beat'} unguided TDP by more than two "
                          f"paired standard errors ({mean:+.1f} ± {se:.1f}): guidance "
                          f"{'steers' if beats else 'is not shown to steer'} here.")
+    if "bc" in results:
+        mean, se = paired_difference(tdp, results["bc"])
+        beats = mean > 2 * se
+        lines.append(f"planning vs behaviour cloning: TDP {'BEATS' if beats else 'does NOT beat'} one unguided sample of "
+                     f"the same model by more than two paired standard errors ({mean:+.1f} ± {se:.1f}).")
     return "\n[demo] ".join(lines)
 
 

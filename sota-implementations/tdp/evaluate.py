@@ -44,8 +44,8 @@ COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("retur
 
 def format_table(results: dict[str, dict]) -> str:
     """Markdown table of the paper's columns, with speed-ups against ``diffuser`` and paired
-    differences (mean ± se over the shared evaluation episodes) to ``unguided`` and ``diffuser``."""
-    controls = [c for c in ("unguided", "diffuser") if c in results]
+    differences (mean ± se over the shared evaluation episodes) to ``unguided``, ``bc`` and ``diffuser``."""
+    controls = [c for c in ("unguided", "bc", "diffuser") if c in results]
     header = ("| planner | " + " | ".join(c[1] for c in COLUMNS) + " | speed-up vs diffuser | "
               + "".join(f"Δ vs {c} (paired) | " for c in controls))
     lines = [header.rstrip(), "|" + "---|" * (len(COLUMNS) + 2 + len(controls))]

@@ -24,8 +24,8 @@ from torchrl_tdp.data.offline import staged_dataset
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
 
-def pointmaze_dataset_id(maze: str, reward_type: str) -> str:
-    return f"tdp/pointmaze/{maze}-{reward_type}-v0"
+def pointmaze_dataset_id(maze: str, reward_type: str, max_dwell: int = 0) -> str:
+    return f"tdp/pointmaze/{maze}-{reward_type}{'-dwell' if max_dwell else ''}-v0"
 
 
 def generate_pointmaze(
@@ -39,16 +39,24 @@ def generate_pointmaze(
     overwrite: bool = False,
     ref_episodes: int = 20,
     progress: bool = True,
+    max_dwell: int = 0,
 ) -> dict:
-    """Generate a PointMaze dataset with the waypoint controller; returns its card."""
+    """Generate a PointMaze dataset with the waypoint controller; returns its card.
+
+    ``max_dwell > 0``: the controller stays on each reached goal for ``0..max_dwell`` steps
+    (uniform) before the next goal is drawn, so the data holds both staying and leaving.
+    """
+    if int(max_dwell) != max_dwell or max_dwell < 0:
+        raise ValueError(f"max_dwell must be an integer >= 0, got {max_dwell}")
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type)
+    dataset_id = dataset_id or pointmaze_dataset_id(maze, reward_type, max_dwell)
     total_steps = DEFAULT_STEPS[maze] if total_steps is None else total_steps
     with staged_dataset(dataset_id, overwrite) as path:
         start = time.perf_counter()
-        env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=True, max_episode_steps=episode_steps)
+        env = pointmaze.make_pointmaze(maze, reward_type, continuing=True, reset_target=not max_dwell,
+                                       max_episode_steps=episode_steps)
         controller = pointmaze.WaypointController.for_env(env, action_noise=action_noise)
         rng = np.random.default_rng(seed)
         episodes, goals, returns = [], [], []
@@ -56,7 +64,7 @@ def generate_pointmaze(
         with tqdm(total=total_steps, desc=f"pointmaze-{maze}", unit="step", disable=not progress) as bar:
             while steps < total_steps:
                 length = min(episode_steps, total_steps - steps)
-                buffers, reached = pointmaze.collect_episode(env, controller, length, seed + len(episodes), rng)
+                buffers, reached = pointmaze.collect_episode(env, controller, length, seed + len(episodes), rng, max_dwell)
                 episodes.append(EpisodeBuffer(id=len(episodes), seed=seed + len(episodes), **buffers))
                 goals.append(reached)
                 returns.append(float(buffers["rewards"].sum()))
@@ -77,7 +85,9 @@ def generate_pointmaze(
             ref_max_score=refs["ref_max_score"],
             description=(
                 f"PointMaze {maze} ({reward_type} reward) driven by a waypoint controller to goals drawn anew "
-                f"when reached, as D4RL made maze2d. Action noise std {action_noise}, seed {seed}."
+                + (f"after it stayed 0-{max_dwell} steps (uniform) on each reached goal. " if max_dwell
+                   else "when reached, as D4RL made maze2d. ")
+                + f"Action noise std {action_noise}, seed {seed}."
             ),
         )
         seconds = time.perf_counter() - start
@@ -90,6 +100,7 @@ def generate_pointmaze(
             "steps": steps,
             "episode_steps": episode_steps,
             "action_noise": action_noise,
+            "max_dwell": max_dwell,
             "seed": seed,
             "return_mean": float(returns_np.mean()),
             "return_std": float(returns_np.std()),
@@ -117,6 +128,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="total environment steps (default: 1M for mazes, 200k for locomotion)")
     parser.add_argument("--episode-steps", type=int, default=1000)
     parser.add_argument("--action-noise", type=float, default=0.1)
+    parser.add_argument("--max-dwell", type=int, default=0,
+                        help="mazes: stay 0..N steps (uniform) on each reached goal before the next (default 0: leave at once)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dataset-id", default=None)
     parser.add_argument("--overwrite", action="store_true")
@@ -126,12 +139,15 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--steps must be >= 1 (omit it for the default), got {args.steps}")
     if args.episode_steps < 1:
         parser.error(f"--episode-steps must be >= 1, got {args.episode_steps}")
+    if args.max_dwell < 0:
+        parser.error(f"--max-dwell must be >= 0, got {args.max_dwell}")
     if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
         parser.error(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
     family, kind = args.name.split("-", 1)
     if family == "pointmaze":
         card = generate_pointmaze(
-            kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite
+            kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite,
+            max_dwell=args.max_dwell,
         )
     else:
         steps = 200_000 if args.steps is None else args.steps

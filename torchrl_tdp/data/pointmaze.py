@@ -123,17 +123,44 @@ def reference_scores(maze: str, reward_type: str, episodes: int = 20, seed: int 
     }
 
 
+GOAL_RADIUS = 0.45  # gymnasium-robotics' success distance
+
+
+def redraw_goal(env: gym.Env, achieved: np.ndarray) -> None:
+    """A new goal away from ``achieved``, drawn as the env's own ``reset_target`` does."""
+    maze_env = env.unwrapped
+    while np.linalg.norm(achieved - maze_env.goal) <= GOAL_RADIUS:
+        maze_env.goal = maze_env.add_xy_position_noise(maze_env.generate_target_goal())
+    maze_env.update_target_site_pos()
+
+
 def collect_episode(env: gym.Env, controller: WaypointController, steps: int, seed: int,
-                    rng: np.random.Generator) -> tuple[dict, int]:
-    """One data episode of ``steps`` steps as Minari buffers, and the number of goals reached."""
+                    rng: np.random.Generator, max_dwell: int = 0) -> tuple[dict, int]:
+    """One data episode of ``steps`` steps as Minari buffers, and the number of goals reached.
+
+    ``max_dwell > 0`` (with an env made with ``reset_target=False``): after reaching a goal the
+    controller stays on it for a number of steps drawn uniformly from ``0..max_dwell`` before a
+    new goal is drawn; ``0`` leaves the redraw to the env (at once, on arrival).
+    """
     obs, _ = env.reset(seed=seed)
     observations = {k: [v] for k, v in obs.items()}
     actions, rewards, terminations, truncations = [], [], [], []
-    goals = 0
+    goals, dwell_left = 0, None
     for t in range(steps):
         action = controller(obs, rng)
         obs, reward, terminated, truncated, info = env.step(action)
-        goals += bool(info.get("success", False))
+        reached = bool(info.get("success", False))
+        if max_dwell:
+            if dwell_left is None and reached:
+                goals += 1
+                dwell_left = int(rng.integers(0, max_dwell + 1))
+            elif dwell_left is not None:
+                dwell_left -= 1
+            if dwell_left is not None and dwell_left <= 0:
+                redraw_goal(env, obs["achieved_goal"])
+                dwell_left = None
+        else:
+            goals += reached
         for k, v in obs.items():
             observations[k].append(v)
         actions.append(action)

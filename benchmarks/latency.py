@@ -5,7 +5,8 @@
 For each planner: the median wall time of a decision over ``--repeats`` (after warm-up), on a
 batch of ``--envs`` observations, and decisions/s. Also one guided denoising step on the same
 batch (the unit TDP's refinement is compared with), the value call on the finished plans that
-TDP ranks and compares plans with, TDP's triangular initial plan (full-length and growing), and
+TDP ranks and compares plans with, TDP's triangular initial plan (full-length and growing), warm start and Tree-Warm-Start (both
+re-noised to level 5), and
 TDP's mean decision *including its replans* measured in real rollouts of the checkpoint's
 evaluation env (random observations would not replan as a real episode does). A states-only
 checkpoint (``profile=cpu_inv``) times TDP_Inv; a return-conditioned one (``profile=cpu_dd``) also
@@ -41,6 +42,7 @@ PLANNERS = {
     "diffuser": {"type": "diffuser"},
     "ddim": {"type": "diffuser", "sampler": "ddim", "stride": 4},
     "warm_start": {"type": "diffuser", "warm_start_level": 5},
+    "tree_warm_start": {"type": "tree_warm_start", "warm_start_level": 5},
     "diffuser_interval": {"type": "diffuser", "replan_interval": 8},
 }
 
@@ -138,7 +140,7 @@ def main(argv=None) -> dict:
                          models, model_cfg, obs_norm, act_norm).to(device)
     refine_td = observations(tdp, n, False, carried)
     results["tdp_refinement"] = median_time(lambda: never(refine_td.clone()), args.repeats)
-    for name in ("diffuser", "ddim", "warm_start"):
+    for name in ("diffuser", "ddim", "warm_start", "tree_warm_start"):
         planner = planners[name]
         first = planner(observations(planner, n, True))["next"].select("planner")
         td = observations(planner, n, False, first)

@@ -90,6 +90,13 @@ planners:
     warm_start_level: 5
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+  tree_warm_start:        # Tree-Warm-Start (Feng et al. 2024): warm start from the aggregation tree of past plans
+    type: tree_warm_start
+    warm_start_level: 5
+    tree_lambda: 0.99
+    merge_distance: 0.005
+    num_candidates: ${profile.num_candidates}
+    guide: ${guide}
   diffuser_interval:
     type: diffuser
     replan_interval: 8
@@ -103,16 +110,18 @@ planners:
     guidance_weight: 1.2
     replan_interval: 1
 
-guide:
-  scale: 0.1
+guide:                   # per task: task.guide_scale, task.guide_t_stopgrad
+  scale: ${task.guide_scale}
   n_guide_steps: 2
-  t_stopgrad: 2
+  t_stopgrad: ${task.guide_t_stopgrad}
   scale_grad_by_std: true
+  apply_to: input        # input: Diffuser's (shift x_k before the denoiser) | mean: the paper's eq. 1 (shift the posterior mean)
 
 evaluate:
   checkpoint: ${run_dir}/checkpoint.pt
   planners: [tdp, unguided, bc, diffuser]
   episodes: ${profile.eval_episodes}
+  planner_episodes: {}   # fewer (or more) episodes for some planners, e.g. {diffuser: 5}; paired on the shared first ones
   num_envs: ${profile.eval_envs}
   max_steps: null        # default: the dataset's evaluation episode length
   out_dir: ${run_dir}/eval

@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 from torchrl_tdp.data.generate import generate_pointmaze
 
@@ -12,3 +13,9 @@ def maze_data(tmp_path_factory):
     generate_pointmaze("umaze", total_steps=1000, episode_steps=250, ref_episodes=1, progress=False)
     yield root
     mp.undo()
+
+
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Every test starts from the same torch RNG state, whatever ran before it."""
+    torch.manual_seed(0)

@@ -242,6 +242,8 @@ def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
     ("loss.uniform_prob=2", "loss.uniform_prob"), ("loss.crop_prob=-1", "loss.crop_prob"),
     ("evaluate.num_envs=0", "evaluate.num_envs"), ("evaluate.episodes=0", "evaluate.episodes"),
     ("profile.horizon=0", "profile.horizon"), ("profile.kappa=3", "num_steps"), ("dataset.discount=0", "dataset.discount"),
+    ("dataset.value_horizon=0", "dataset.value_horizon"), ("+evaluate.planner_episodes.nope=3", "planner_episodes.nope"),
+    ("+evaluate.planner_episodes.diffuser=0", "planner_episodes.diffuser"), ("guide.apply_to=output", "apply_to"), ("guide.scale=-1", "guide scale"),
 ])
 def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
@@ -250,7 +252,8 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):
 
 
 @pytest.mark.parametrize("args,match", [(["--steps", "0"], "--steps"), (["--steps", "-5"], "--steps"),
-                                        (["--action-noise", "nan"], "--action-noise"), (["--episode-steps", "0"], "--episode")])
+                                        (["--action-noise", "nan"], "--action-noise"), (["--episode-steps", "0"], "--episode"),
+                                        (["--max-dwell", "-1"], "--max-dwell")])
 def test_generator_refuses_odd_arguments(args, match, capsys):
     from torchrl_tdp.data.generate import main
 
@@ -295,3 +298,14 @@ def test_gpu_check_script_smoke_runs_on_the_cpu(maze_data, tmp_path):
     table = (out / "table.md").read_text()
     for row in ("| tdp_average |", "| diffuser |", "| decision_diffuser |", "| diffuser_k20 |"):
         assert row in table
+
+
+def test_paired_difference_pairs_the_shared_first_episodes():
+    from torchrl_tdp.evaluation import paired_difference
+
+    a = {"returns": [10.0, 20.0, 30.0, 40.0], "score_mean": 0, "ref_scores": [0.0, 200.0]}
+    b = {"returns": [8.0, 19.0], "score_mean": 0, "ref_scores": [0.0, 200.0]}
+    mean, se = paired_difference(a, b)  # differences 2 and 1 returns = 1.0 and 0.5 score points
+    assert mean == pytest.approx(0.75) and se == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="no episodes"):
+        paired_difference(a, {"returns": []})

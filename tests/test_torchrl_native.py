@@ -68,7 +68,7 @@ def test_primer_brings_what_the_planner_reads():
 
 
 def test_auto_registering_collector_wires_transforms_once():
-    planner = make_tdp()
+    planner = make_tdp(threshold=float("inf"))  # reads previous_reward, never replans: one triangular plan
     collector = Collector(GymEnv("Hopper-v5"), planner, frames_per_batch=5, total_frames=10,
                           auto_register_policy_transforms=True)
     batches = [b["planner", "denoise_steps"].reshape(-1).tolist() for b in collector]

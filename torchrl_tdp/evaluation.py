@@ -171,12 +171,15 @@ def evaluate_planner(
 
 def paired_difference(result: dict[str, Any], baseline: dict[str, Any]) -> tuple[float, float]:
     """Mean and standard error of the per-episode differences ``result - baseline``, in score
-    units when both have scores (else returns). Both must come from the same evaluation seeds
-    (episode ``i`` of each starts from the same state), which is what makes the error paired.
+    units when both have scores (else returns), over the episodes both ran. Both must come from
+    the same evaluation seeds (episode ``i`` of each starts from the same state, as
+    :func:`evaluate_planner` seeds them), which is what makes the error paired; when one ran
+    fewer episodes, its episodes are paired with the first ones of the other.
     """
-    a, b = np.asarray(result["returns"]), np.asarray(baseline["returns"])
-    if a.shape != b.shape:
-        raise ValueError(f"paired episodes differ in number: {a.size} vs {b.size}")
+    n = min(len(result["returns"]), len(baseline["returns"]))
+    if n == 0:
+        raise ValueError("no episodes to pair")
+    a, b = np.asarray(result["returns"][:n]), np.asarray(baseline["returns"][:n])
     diff = a - b
     if "score_mean" in result and "score_mean" in baseline and result.get("ref_scores"):
         low, high = result["ref_scores"]

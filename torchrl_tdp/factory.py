@@ -18,9 +18,16 @@ from torchrl.data import TensorSpec
 from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
-from torchrl_tdp.planners import DecisionDiffuserPlanner, DiffuserPlanner, DiffusionPlannerBase, TemporalDiffusionPlanner
+from torchrl_tdp.planners import (
+    DecisionDiffuserPlanner,
+    DiffuserPlanner,
+    DiffusionPlannerBase,
+    TemporalDiffusionPlanner,
+    TreeWarmStartPlanner,
+)
 
-PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner, "dd": DecisionDiffuserPlanner}
+PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner, "dd": DecisionDiffuserPlanner,
+                 "tree_warm_start": TreeWarmStartPlanner}
 
 
 def resolve_device(name: str | None = "auto") -> torch.device:

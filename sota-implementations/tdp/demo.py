@@ -1,5 +1,7 @@
-"""The main job (``make demo``): make the default dataset, train the ``cpu`` profile, then run
-TDP and Diffuser on the same model and print the comparison table.
+"""The main job (``make demo``): make the demo's dataset, train the ``cpu`` profile, then run
+TDP, its controls (unguided, behaviour cloning) and Diffuser on the same model and print the
+comparison table and a plain verdict. Settings: ``configs/demo.yaml`` (task
+``pointmaze_umaze_dwell``, 10 paired evaluation episodes, Diffuser on the first 5).
 
     python sota-implementations/tdp/demo.py            # hydra overrides work as in train.py
 """
@@ -49,7 +51,7 @@ def verdict(results: dict) -> str:
     return "\n[demo] ".join(lines)
 
 
-@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
+@hydra.main(config_path="../../configs", config_name="demo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     timings = {}
     start = time.perf_counter()

@@ -55,8 +55,13 @@ def format_table(results: dict[str, dict]) -> str:
         speedup = f"{r['decisions_per_s'] / base:.1f}x" if base else "-"
         paired = []
         for c in controls:
-            mean, se = paired_difference(r, results[c]) if c != name else (0.0, 0.0)
-            paired.append("-" if c == name else f"{mean:+.1f} ± {se:.1f}")
+            if c == name:
+                paired.append("-")
+                continue
+            mean, se = paired_difference(r, results[c])
+            shared = min(r["episodes"], results[c]["episodes"])
+            fewer = f" ({shared} ep.)" if shared < max(r["episodes"], results[c]["episodes"]) else ""
+            paired.append(f"{mean:+.1f} ± {se:.1f}{fewer}")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {speedup} | " + "".join(f"{p} | " for p in paired))
     return "\n".join(line.rstrip() for line in lines)
 
@@ -113,7 +118,8 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     for name, planner in planners.items():
         start = time.perf_counter()
         env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
-        result = evaluate_planner(env, planner, cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
+        episodes = cfg.evaluate.planner_episodes.get(name, cfg.evaluate.episodes)
+        result = evaluate_planner(env, planner, episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,
                                   shard=(dist_info.rank, dist_info.world_size))
         env.close()

@@ -21,7 +21,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
 from torchrl_tdp.data.offline import OfflineData
-from torchrl_tdp.diffusion import LAYOUTS, check_temporal_layout
+from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
@@ -111,6 +111,16 @@ def validate_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if not ok(value):
             raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
+    for name, planner in cfg.planners.items():
+        if planner.get("guide") is not None:
+            try:
+                GuideConfig(**planner.guide)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"config planners.{name}.guide is invalid: {err}") from err
+    for name, episodes in cfg.evaluate.planner_episodes.items():
+        if name not in cfg.planners or not _integer(1)[0](episodes):
+            raise ValueError(f"config evaluate.planner_episodes.{name}={episodes!r} is invalid: expected a configured "
+                             f"planner ({sorted(cfg.planners)}) and an integer >= 1")
     for key in ("evaluate.max_steps", "dataset.value_horizon"):
         value = OmegaConf.select(cfg, key)
         if value is not None and not _integer(1)[0](value):

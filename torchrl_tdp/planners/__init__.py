@@ -3,5 +3,7 @@ from torchrl_tdp.planners.base import DiffusionPlannerBase
 from torchrl_tdp.planners.decision_diffuser import DecisionDiffuserPlanner
 from torchrl_tdp.planners.diffuser import DiffuserPlanner
 from torchrl_tdp.planners.tdp import REPLAN_CRITERIA, TemporalDiffusionPlanner
+from torchrl_tdp.planners.tree import TrajectoryTree, TreeWarmStartPlanner
 
-__all__ = ["DecisionDiffuserPlanner", "DiffuserPlanner", "DiffusionPlannerBase", "REPLAN_CRITERIA", "TemporalDiffusionPlanner"]
+__all__ = ["DecisionDiffuserPlanner", "DiffuserPlanner", "DiffusionPlannerBase", "REPLAN_CRITERIA",
+           "TemporalDiffusionPlanner", "TrajectoryTree", "TreeWarmStartPlanner"]

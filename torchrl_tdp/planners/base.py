@@ -124,10 +124,11 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             low, high = action_spec.space.low.float(), action_spec.space.high.float()
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
-        self.in_keys = [observation_key, is_init_key] + [(state_key, k) for k in STATE_KEYS] + self._extra_in_keys()
+        names = list(self._state_shapes)
+        self.in_keys = [observation_key, is_init_key] + [(state_key, k) for k in names] + self._extra_in_keys()
         self.out_keys = (
             [action_key]
-            + [("next", state_key, k) for k in STATE_KEYS]
+            + [("next", state_key, k) for k in names]
             + [(state_key, k) for k in self.diagnostic_keys]
         )
 
@@ -158,15 +159,22 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     # -- state ----------------------------------------------------------------------------
     def state_specs(self) -> dict[NestedKey, TensorSpec]:
         """Specs of the carried state, per env."""
+        dtypes = self._state_dtypes
         return {
-            (self.state_key, name): Unbounded(shape=shape, dtype=STATE_DTYPES.get(name, torch.float32))
+            (self.state_key, name): Unbounded(shape=shape, dtype=dtypes.get(name, torch.float32))
             for name, shape in self._state_shapes.items()
         }
 
     @property
     def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-env shape of each carried state entry (subclasses may add entries)."""
         m, h, d = self.top_m, self.horizon, self.transition_dim
         return {"plans": (m, h, d), "plan_values": (m,), "last_value": (1,), "steps_since_replan": (1,)}
+
+    @property
+    def _state_dtypes(self) -> dict[str, torch.dtype]:
+        """Dtypes of the state entries that are not float32."""
+        return dict(STATE_DTYPES)
 
     def make_tensordict_primer(self):
         """The env transforms that give the planner what it reads: a
@@ -189,7 +197,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         return self.schedule.alphas_cumprod.device
 
     def _read_state(self, tensordict: TensorDictBase, n: int) -> dict[str, torch.Tensor] | None:
-        keys = [(self.state_key, k) for k in STATE_KEYS]
+        names = list(self._state_shapes)
+        keys = [(self.state_key, k) for k in names]
         present = [k in tensordict.keys(include_nested=True) for k in keys]
         if not any(present):
             return None
@@ -198,7 +207,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             raise KeyError(f"planner state is incomplete, missing {missing}; use planner.make_tensordict_primer()")
         state = {}
         shapes = self._state_shapes
-        for name, key in zip(STATE_KEYS, keys):
+        for name, key in zip(names, keys):
             value = tensordict.get(key)
             spec_shape = shapes[name]
             if tuple(value.shape[-len(spec_shape):]) != tuple(spec_shape) or value.numel() != n * math.prod(spec_shape):
@@ -261,8 +270,9 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         state = self._read_state(tensordict, n)
         is_init = self._read_is_init(tensordict, state, n, device)
         if state is None:
+            dtypes = self._state_dtypes
             state = {
-                name: torch.zeros(n, *shape, dtype=STATE_DTYPES.get(name, torch.float32), device=device)
+                name: torch.zeros(n, *shape, dtype=dtypes.get(name, torch.float32), device=device)
                 for name, shape in self._state_shapes.items()
             }
         self._generator = None

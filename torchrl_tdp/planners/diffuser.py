@@ -49,6 +49,13 @@ class DiffuserPlanner(DiffusionPlannerBase):
 
     def _sample(self, obs: torch.Tensor, start: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, int]:
         """Best plan ``[N, H, D]``, its value ``[N]`` and the calls spent, from noise or a warm start."""
+        plans, values, calls = self._sample_candidates(obs, start, 1)
+        return plans[:, 0], values[:, 0], calls
+
+    def _sample_candidates(self, obs: torch.Tensor, start: torch.Tensor | None, keep: int
+                           ) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """The ``keep`` best of ``M`` plans ``[N, keep, H, D]`` (best first), their values
+        ``[N, keep]`` and the calls spent, from noise or a warm start ``start [N, H, D]``."""
         n, m = obs.shape[0], self.num_candidates
         if start is None:
             x, stage = self._noise(n * m, self.horizon, self.transition_dim, like=obs), self.scratch
@@ -59,8 +66,9 @@ class DiffuserPlanner(DiffusionPlannerBase):
         x, values = self._run_stages(x, [stage], obs)
         if values is None:
             values = self._values(x, self.final_levels)
-        plans, values = self._select(x, values, n)
-        return plans[:, 0], values[:, 0], len(stage.steps)
+        values, idx = values.reshape(n, m).topk(keep, dim=1)
+        plans = x.reshape(n, m, *x.shape[1:]).gather(1, idx.view(n, keep, 1, 1).expand(-1, -1, *x.shape[1:]))
+        return plans, values, len(stage.steps)
 
     def _stages(self):
         return [[self.scratch]] + ([[self.warm]] if self.warm is not None else [])

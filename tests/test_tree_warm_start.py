@@ -5,7 +5,7 @@ from tensordict import TensorDict
 
 from test_planners import ACT, HOPPER_ACTIONS, K, M, OBS, H, _models, hopper
 from torchrl_tdp.planners import TrajectoryTree, TreeWarmStartPlanner
-from torchrl_tdp.planners.tree import tree_steps
+from torchrl_tdp.planners.tree import TREE_KEYS, tree_steps
 
 
 def test_identical_plans_merge_into_one_weighted_chain():
@@ -65,9 +65,12 @@ def test_tws_plans_from_scratch_then_warm_starts_from_the_tree():
     for t in range(4):
         nxt = TensorDict({"observation": torch.randn(2, OBS), "is_init": torch.full((2, 1), t == 0)}, [2])
         if td is not None:
-            nxt.update(td["next"].select("planner"))
+            nxt.update(td["next"].select("planner").clone())
+        before = {k: nxt["planner", k].clone() for k in TREE_KEYS} if t else {}
         planner.denoiser.calls.clear()
         td = planner(nxt)
+        for k, value in before.items():  # the carried trees are read, never edited in place
+            assert torch.equal(td["planner", k], value)
         counts.append((td["planner", "denoise_steps"].reshape(-1).tolist(), len(planner.denoiser.calls)))
         assert td["action"].shape == (2, ACT) and bool(td["action"].abs().le(1).all())
         assert td["next", "planner", "tree_parent"].dtype == torch.int64

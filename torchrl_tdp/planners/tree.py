@@ -184,8 +184,8 @@ class TreeWarmStartPlanner(DiffuserPlanner):
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]
         prev = self._shift(state["plans"][:, 0])
-        trees = [TrajectoryTree(state["tree_sums"][e].cpu(), state["tree_weights"][e].cpu(), state["tree_parent"][e].cpu())
-                 for e in range(n)]
+        # copies: the trees are edited in place, the input state must stay as it was
+        trees = [TrajectoryTree(*(state[k][e].detach().cpu().clone() for k in TREE_KEYS)) for e in range(n)]
         plan, value = prev.clone(), state["last_value"].reshape(n).clone()
         calls = torch.zeros(n, dtype=torch.long, device=obs.device)
         candidates = torch.empty(n, self.num_candidates, self.horizon, self.transition_dim, device=obs.device)

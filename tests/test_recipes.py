@@ -309,3 +309,16 @@ def test_paired_difference_pairs_the_shared_first_episodes():
     assert mean == pytest.approx(0.75) and se == pytest.approx(0.25)
     with pytest.raises(ValueError, match="no episodes"):
         paired_difference(a, {"returns": []})
+
+
+def test_a_smaller_env_batch_starts_its_envs_where_a_larger_one_does():
+    from torchrl_tdp.envs import make_env
+
+    starts = []
+    for n in (3, 5):
+        env = make_env("PointMaze_UMaze-v3", {"continuing_task": True, "reset_target": False, "max_episode_steps": 10},
+                       num_envs=n)
+        env.set_seed(7)
+        starts.append(env.reset()["observation"])
+        env.close()
+    torch.testing.assert_close(starts[0], starts[1][:3])

@@ -1,7 +1,7 @@
 """The main job (``make demo``): make the demo's dataset, train the ``cpu`` profile, then run
 TDP, its controls (unguided, behaviour cloning) and Diffuser on the same model and print the
 comparison table and a plain verdict. Settings: ``configs/demo.yaml`` (task
-``pointmaze_umaze_dwell``, 10 paired evaluation episodes, Diffuser on the first 5).
+``pointmaze_umaze_dwell``, 10 paired evaluation episodes, Diffuser on the first 3).
 
     python sota-implementations/tdp/demo.py            # hydra overrides work as in train.py
 """

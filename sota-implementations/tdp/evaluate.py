@@ -117,8 +117,10 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
 
     for name, planner in planners.items():
         start = time.perf_counter()
-        env = make_eval_env(bundle, num_envs=cfg.evaluate.num_envs, primer_from=planner, max_steps=max_steps)
         episodes = cfg.evaluate.planner_episodes.get(name, cfg.evaluate.episodes)
+        # no env runs an episode that is thrown away; env i of a round starts where it would in a larger batch
+        num_envs = min(cfg.evaluate.num_envs, episodes)
+        env = make_eval_env(bundle, num_envs=num_envs, primer_from=planner, max_steps=max_steps)
         result = evaluate_planner(env, planner, episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,
                                   shard=(dist_info.rank, dist_info.world_size))

@@ -16,10 +16,12 @@ if [[ "${1:-}" == "--smoke" ]]; then
   TRAIN_STEPS=${TRAIN_STEPS:-2}
   DD_TRAIN_STEPS=${DD_TRAIN_STEPS:-2}
   TINY=(profile.horizon=8 profile.num_steps=8 profile.dim=8 "profile.dim_mults=[1,2]" profile.value_hidden=16
-        profile.inverse_hidden=16 train.batch_size=4 train.checkpoint_every=2 train.threads=1)
+        profile.inverse_hidden=16 profile.num_candidates=4 profile.top_m=2 train.batch_size=4
+        train.checkpoint_every=2 train.threads=1)
   TINY_DD=(profile.horizon=8 profile.num_steps=8 profile.kappa=2 profile.dim=8 "profile.dim_mults=[1,2]"
-           profile.value_hidden=16 profile.inverse_hidden=16 train.batch_size=4 train.checkpoint_every=2 train.threads=1)
-  LATENCY=(--candidates 4 --repeats 2 --rollout-episodes 1 --threads 1)
+           profile.value_hidden=16 profile.inverse_hidden=16 profile.num_candidates=4 profile.top_m=2
+           train.batch_size=4 train.checkpoint_every=2 train.threads=1)
+  LATENCY=(--repeats 2 --rollout-episodes 1 --threads 1)
 else
   DEVICE=${DEVICE:-cuda}
   TRAIN_STEPS=${TRAIN_STEPS:-3000}

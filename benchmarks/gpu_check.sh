@@ -18,9 +18,7 @@ if [[ "${1:-}" == "--smoke" ]]; then
   TINY=(profile.horizon=8 profile.num_steps=8 profile.dim=8 "profile.dim_mults=[1,2]" profile.value_hidden=16
         profile.inverse_hidden=16 profile.num_candidates=4 profile.top_m=2 train.batch_size=4
         train.checkpoint_every=2 train.threads=1)
-  TINY_DD=(profile.horizon=8 profile.num_steps=8 profile.kappa=2 profile.dim=8 "profile.dim_mults=[1,2]"
-           profile.value_hidden=16 profile.inverse_hidden=16 profile.num_candidates=4 profile.top_m=2
-           train.batch_size=4 train.checkpoint_every=2 train.threads=1)
+  TINY_DD=("${TINY[@]}" profile.kappa=2)  # states only: K = H / 2 * kappa
   LATENCY=(--repeats 2 --rollout-episodes 1 --threads 1)
 else
   DEVICE=${DEVICE:-cuda}

@@ -109,10 +109,11 @@ def main(argv=None) -> dict:
     m = args.candidates or cfg["profile"]["num_candidates"]
     guide = cfg["guide"]
     threshold = cfg["planners"]["tdp"]["threshold"] if args.threshold is None else args.threshold
+    top_m = min(cfg["profile"]["top_m"], m)
     common = {"num_candidates": m, "guide": guide}
     planners = {}
     for name, options in PLANNERS.items():
-        extra = {"top_m": min(cfg["profile"]["top_m"], m), "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
+        extra = {"top_m": top_m, "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
         planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
     n = args.envs
     results = {}
@@ -132,11 +133,11 @@ def main(argv=None) -> dict:
 
     init_td = observations(tdp, n, True)
     results["tdp_triangular"] = median_time(lambda: tdp(init_td.clone()), args.repeats)
-    growing = make_planner({**PLANNERS["tdp"], **common, "top_m": min(cfg["profile"]["top_m"], m), "triangular": "growing"},
+    growing = make_planner({**PLANNERS["tdp"], **common, "top_m": top_m, "triangular": "growing"},
                            models, model_cfg, obs_norm, act_norm).to(device)
     results["tdp_triangular_growing"] = median_time(lambda: growing(init_td.clone()), args.repeats)
     carried = tdp(init_td.clone())["next"].select("planner")
-    never = make_planner({**PLANNERS["tdp"], **common, "top_m": min(cfg["profile"]["top_m"], m), "replan": "never"},
+    never = make_planner({**PLANNERS["tdp"], **common, "top_m": top_m, "replan": "never"},
                          models, model_cfg, obs_norm, act_norm).to(device)
     refine_td = observations(tdp, n, False, carried)
     results["tdp_refinement"] = median_time(lambda: never(refine_td.clone()), args.repeats)

@@ -27,6 +27,12 @@ def _run(script: str, overrides: list[str]) -> None:
     subprocess.run([sys.executable, str(RECIPES / script), *overrides], check=True, env=os.environ)
 
 
+def _planners_and_key(points: list[dict]) -> tuple[list[str], str]:
+    """The planners of the curve and the metric it shows (normalized score when there is one)."""
+    names = list(points[0]["results"])
+    return names, "score_mean" if "score_mean" in points[0]["results"][names[0]] else "return_mean"
+
+
 def plot_curve(path: Path, points: list[dict]) -> Path:
     import matplotlib
 
@@ -34,8 +40,7 @@ def plot_curve(path: Path, points: list[dict]) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    names = list(points[0]["results"])
-    key = "score_mean" if "score_mean" in points[0]["results"][names[0]] else "return_mean"
+    names, key = _planners_and_key(points)
     for name in names:
         steps = [p["step"] for p in points]
         mean = [p["results"][name][key] for p in points]
@@ -52,8 +57,7 @@ def plot_curve(path: Path, points: list[dict]) -> Path:
 
 
 def table(points: list[dict]) -> str:
-    names = list(points[0]["results"])
-    key = "score_mean" if "score_mean" in points[0]["results"][names[0]] else "return_mean"
+    names, key = _planners_and_key(points)
     lines = ["| steps | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for p in points:
         cells = [f"{p['results'][n][key]:.1f} ± {p['results'][n][key.replace('mean', 'se')]:.1f}" for n in names]

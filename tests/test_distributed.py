@@ -73,14 +73,21 @@ def test_two_process_gradient_equals_the_full_batch_gradient(tmp_path):
         torch.testing.assert_close(averaged[name], param.grad, rtol=1e-5, atol=1e-6)
 
 
-def _torchrun(run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subprocess.CompletedProcess:
+TINY = ["logger.backend=none", "device=cpu", "train.threads=1", "profile.horizon=8", "profile.num_steps=8"]
+
+
+def _recipe(script: str, run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subprocess.CompletedProcess:
+    """``torchrun --nproc_per_node nproc`` of a recipe on the tiny profile, in its own process."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
-           str(ROOT / "sota-implementations" / "tdp" / "train.py"), f"run_dir={run_dir}", "logger.backend=none",
-           "device=cpu", "train.threads=1", "profile.horizon=8", "profile.num_steps=8", "profile.dim=8",
-           "profile.dim_mults=[1,2]", "profile.value_hidden=16", "train.batch_size=4", "train.checkpoint_every=2",
-           "train.log_every=1", *overrides]
+           str(ROOT / "sota-implementations" / "tdp" / script), f"run_dir={run_dir}", *TINY, *overrides]
     env = {**os.environ, "MINARI_DATASETS_PATH": str(minari), "OMP_NUM_THREADS": "1"}
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def _torchrun(run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subprocess.CompletedProcess:
+    return _recipe("train.py", run_dir, minari, nproc, "profile.dim=8", "profile.dim_mults=[1,2]",
+                   "profile.value_hidden=16", "train.batch_size=4", "train.checkpoint_every=2", "train.log_every=1",
+                   *overrides)
 
 
 def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tmp_path, maze_data):
@@ -99,14 +106,9 @@ def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tm
 
 
 def _evaluate(run_dir: Path, minari: Path, nproc: int, out: Path) -> subprocess.CompletedProcess:
-    script = str(ROOT / "sota-implementations" / "tdp" / "evaluate.py")
-    launcher = ["-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}"] if nproc > 1 else []
-    cmd = [sys.executable, *launcher, script, f"run_dir={run_dir}", f"evaluate.out_dir={out}", "logger.backend=none",
-           "device=cpu", "train.threads=1", "profile.horizon=8", "profile.num_steps=8", "profile.num_candidates=2",
-           "profile.top_m=1", "evaluate.episodes=3", "evaluate.num_envs=1", "evaluate.max_steps=12",
-           "evaluate.planners=[tdp,diffuser]", "evaluate.plot_steps=[0]"]
-    env = {**os.environ, "MINARI_DATASETS_PATH": str(minari), "OMP_NUM_THREADS": "1"}
-    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    return _recipe("evaluate.py", run_dir, minari, nproc, f"evaluate.out_dir={out}", "profile.num_candidates=2",
+                   "profile.top_m=1", "evaluate.episodes=3", "evaluate.num_envs=1", "evaluate.max_steps=12",
+                   "evaluate.planners=[tdp,diffuser]", "evaluate.plot_steps=[0]")
 
 
 def test_two_process_evaluation_equals_the_single_process_one(tmp_path, maze_data):

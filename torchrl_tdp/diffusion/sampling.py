@@ -95,17 +95,14 @@ def reverse_step(
     values, shift = None, None
     if guide is not None and value_fn is not None and guide.n_guide_steps > 0:
         guided = moving & (levels > guide.t_stopgrad).unsqueeze(-1)
-        x_unguided, shift = x, torch.zeros_like(x)
+        x_unguided = x
         for _ in range(guide.n_guide_steps):
             values, grad = value_and_grad(value_fn, x, levels)
             if guide.scale_grad_by_std:
                 grad = post_var * grad
             x = condition(x + guide.scale * grad * guided)
-            shift = x - x_unguided
         if guide.apply_to == "mean":
-            x = x_unguided
-        else:
-            shift = None
+            x, shift = x_unguided, x - x_unguided
     with torch.no_grad():
         out = denoiser(x, levels)
     if prediction == "epsilon":

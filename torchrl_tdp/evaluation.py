@@ -17,6 +17,8 @@ from tqdm import tqdm
 
 from torchrl_tdp.envs.scores import normalized_score
 
+CRITERION_QUANTILES = (0.5, 0.75, 0.9, 0.95, 0.99)  # reported for every rollout of a replanning criterion
+
 
 class TimedPolicy:
     """Wraps a policy and records the wall time of each call (one decision for the env batch);
@@ -62,6 +64,8 @@ def run_rounds(
     Round ``r`` seeds the envs with ``seed + 1000 r`` and torch (the planners' sampling noise)
     with the same number, and keeps the first episode of its first ``min(E, num_episodes - r E)``
     envs, so a round's outcome does not depend on which process runs it or what ran before.
+    ``planner`` may be any policy: the denoising calls and replanning intervals are recorded
+    when it writes ``("planner", "denoise_steps" | "replanned")``.
     """
     batch = env.batch_size.numel() if len(env.batch_size) else 1
     bar = tqdm(total=len(rounds) * max_steps, desc=progress, unit="step") if progress else None
@@ -81,8 +85,9 @@ def run_rounds(
             ep = td[e, :n]
             record["returns"].append(float(ep["next", "episode_reward"][-1]))
             record["lengths"].append(n)
-            record["calls"].extend(ep["planner", "denoise_steps"].reshape(-1).tolist())
-            record["intervals"].append(n / max(int(ep["planner", "replanned"].sum()), 1))
+            if ("planner", "denoise_steps") in ep.keys(include_nested=True):  # a planner (not a plain policy)
+                record["calls"].extend(ep["planner", "denoise_steps"].reshape(-1).tolist())
+                record["intervals"].append(n / max(int(ep["planner", "replanned"].sum()), 1))
             if ("planner", "criterion") in ep.keys(include_nested=True):
                 values = ep["planner", "criterion"].reshape(-1)
                 record["criteria"].extend(values[~values.isnan()].tolist())
@@ -113,15 +118,18 @@ def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float,
         "decision_latency_mean_s": float(seconds.mean()),
         "decisions_per_s": float(batch * len(seconds) / seconds.sum()),
         "batch_envs": batch,
-        "denoise_steps_per_decision": float(np.mean([x for rec in records for x in rec["calls"]])),
-        "replan_interval": float(np.mean([x for rec in records for x in rec["intervals"]])),
         "returns": returns,
     }
+    calls = [x for rec in records for x in rec["calls"]]
+    if calls:
+        result["denoise_steps_per_decision"] = float(np.mean(calls))
+        result["replan_interval"] = float(np.mean([x for rec in records for x in rec["intervals"]]))
     criteria = torch.tensor([x for rec in records for x in rec["criteria"]])
     if criteria.numel():
         # where to set a replanning threshold: the criterion's quantiles on these rollouts
-        qs = torch.tensor([0.5, 0.9, 0.95, 0.99])
-        result["criterion_quantiles"] = dict(zip(("q50", "q90", "q95", "q99"), torch.quantile(criteria, qs).tolist()))
+        qs = torch.tensor(CRITERION_QUANTILES, dtype=criteria.dtype)
+        result["criterion_quantiles"] = {f"q{round(100 * q)}": v for q, v in zip(CRITERION_QUANTILES,
+                                                                               torch.quantile(criteria, qs).tolist())}
     if ref_scores is not None:
         scores = normalized_score(returns_np, *ref_scores)
         result["ref_scores"] = list(ref_scores)

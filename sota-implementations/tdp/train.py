@@ -34,7 +34,6 @@ from utils import (  # noqa: E402
     RunLock,
     apply_optimizer_settings,
     close_logger,
-    dataset_fingerprint,
     init_distributed,
     make_dataset,
     make_ema,
@@ -92,7 +91,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
         stale.unlink(missing_ok=True)
     stage = time.perf_counter()
     data = make_offline_data(cfg, generate_missing=cfg.task.get("generate") is not None)
-    fingerprint = dataset_fingerprint(data)
+    fingerprint = data.fingerprint()
     dataset = make_dataset(cfg, data)
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
           f"({time.perf_counter() - stage:.1f}s)")

@@ -1,22 +1,17 @@
 """``make_*`` builders of the TDP recipes (torchrl sota-implementations style)."""
 from __future__ import annotations
 
-import hashlib
 import math
 import os
-import random
 import subprocess
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
@@ -25,6 +20,16 @@ from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
+from torchrl_tdp.runs import (  # noqa: F401  (the recipes import them from here)
+    RunLock,
+    check_rules,
+    check_writable,
+    close_logger,
+    integer,
+    make_logger,
+    number,
+    seed_everything,
+)
 
 MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
               "prediction", "value_hidden", "states_only", "inverse_hidden", "condition_dim")
@@ -73,44 +78,24 @@ class LossSum(nn.Module):
         return total, outputs
 
 
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def _integer(minimum: int):
-    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum, f"an integer >= {minimum}"
-
-
-def _number(low: float, high: float, low_open: bool = False):
-    def ok(v):
-        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
-            low < v if low_open else low <= v) and v <= high
-    return ok, f"a finite number in {'(' if low_open else '['}{low}, {high}]"
-
-
 CONFIG_RULES = {
-    "profile.horizon": _integer(1), "profile.num_steps": _integer(1), "profile.kappa": _integer(1),
-    "profile.dim": _integer(1), "profile.num_candidates": _integer(1), "profile.top_m": _integer(1),
-    "train.steps": _integer(1), "train.batch_size": _integer(1), "train.lr": _number(0, math.inf, low_open=True),
-    "train.weight_decay": _number(0, math.inf), "train.grad_clip": _number(0, math.inf, low_open=True),
-    "train.ema_decay": _number(0, 1), "train.ema_every": _integer(1), "train.ema_start": _integer(0),
-    "train.log_every": _integer(1), "train.checkpoint_every": _integer(1), "train.eval_every": _integer(0),
-    "train.eval_episodes": _integer(1), "train.threads": _integer(1),
-    "loss.uniform_prob": _number(0, 1), "loss.crop_prob": _number(0, 1), "loss.action_weight": _number(0, 1e6),
-    "loss.condition_dropout": _number(0, 1), "task.returns_scale": _number(0, 1e9, low_open=True),
-    "dataset.discount": _number(0, 1, low_open=True), "dataset.reward_scale": _number(-1e9, 1e9),
-    "evaluate.episodes": _integer(1), "evaluate.num_envs": _integer(1),
+    "profile.horizon": integer(1), "profile.num_steps": integer(1), "profile.kappa": integer(1),
+    "profile.dim": integer(1), "profile.num_candidates": integer(1), "profile.top_m": integer(1),
+    "train.steps": integer(1), "train.batch_size": integer(1), "train.lr": number(0, math.inf, low_open=True),
+    "train.weight_decay": number(0, math.inf), "train.grad_clip": number(0, math.inf, low_open=True),
+    "train.ema_decay": number(0, 1), "train.ema_every": integer(1), "train.ema_start": integer(0),
+    "train.log_every": integer(1), "train.checkpoint_every": integer(1), "train.eval_every": integer(0),
+    "train.eval_episodes": integer(1), "train.threads": integer(1),
+    "loss.uniform_prob": number(0, 1), "loss.crop_prob": number(0, 1), "loss.action_weight": number(0, 1e6),
+    "loss.condition_dropout": number(0, 1), "task.returns_scale": number(0, 1e9, low_open=True),
+    "dataset.discount": number(0, 1, low_open=True), "dataset.reward_scale": number(-1e9, 1e9),
+    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1),
 }
 
 
 def validate_config(cfg: DictConfig) -> None:
     """Refuse out-of-range or mistyped settings before any work, naming the key, value and range."""
-    for key, (ok, expected) in CONFIG_RULES.items():
-        value = OmegaConf.select(cfg, key)
-        if not ok(value):
-            raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
+    check_rules(cfg, CONFIG_RULES)
     for name, planner in cfg.planners.items():
         if planner.get("guide") is not None:
             try:
@@ -118,12 +103,12 @@ def validate_config(cfg: DictConfig) -> None:
             except (TypeError, ValueError) as err:
                 raise ValueError(f"config planners.{name}.guide is invalid: {err}") from err
     for name, episodes in cfg.evaluate.planner_episodes.items():
-        if name not in cfg.planners or not _integer(1)[0](episodes):
+        if name not in cfg.planners or not integer(1)[0](episodes):
             raise ValueError(f"config evaluate.planner_episodes.{name}={episodes!r} is invalid: expected a configured "
                              f"planner ({sorted(cfg.planners)}) and an integer >= 1")
     for key in ("evaluate.max_steps", "dataset.value_horizon"):
         value = OmegaConf.select(cfg, key)
-        if value is not None and not _integer(1)[0](value):
+        if value is not None and not integer(1)[0](value):
             raise ValueError(f"config {key}={value!r} is invalid: expected null or an integer >= 1")
     if cfg.loss.layout not in LAYOUTS:
         raise ValueError(f"config loss.layout={cfg.loss.layout!r} is invalid: expected one of {LAYOUTS}")
@@ -196,98 +181,8 @@ def apply_optimizer_settings(cfg: DictConfig, optimizer: torch.optim.Optimizer) 
     return changed
 
 
-def check_writable(out_dir: Path) -> None:
-    """Create ``out_dir`` and prove a file can be written there, or fail now with a clear error."""
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".write_probe"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as err:
-        raise PermissionError(f"evaluate.out_dir {out_dir} is not writable ({err}): choose another out_dir") from err
-
-
-def dataset_fingerprint(data: OfflineData) -> str:
-    """A short hash of a dataset's content (sizes and per-key sums), to tell datasets apart."""
-    t = data.transitions
-    digest = hashlib.sha256(f"{data.dataset_id}|{t.numel()}|{data.num_episodes}".encode())
-    for key in ("observation", "action", ("next", "reward")):
-        values = t.get(key).double()
-        digest.update(f"{key}|{float(values.sum()):.10e}|{float((values ** 2).sum()):.10e}".encode())
-    return digest.hexdigest()[:16]
-
-
-class RunLock:
-    """``run_dir/.lock`` held for the life of a run: a second run into the same ``run_dir``
-    is refused while the first one's process is alive (a stale lock is taken over)."""
-
-    def __init__(self, run_dir: Path):
-        self.path = Path(run_dir) / ".lock"
-
-    def __enter__(self) -> "RunLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                pid = self._holder()
-                if pid is not None and _alive(pid):
-                    raise RuntimeError(
-                        f"{self.path.parent} is in use by another run (pid {pid}): wait for it or use another run_dir"
-                    ) from None
-                self.path.unlink(missing_ok=True)  # stale: its process is gone
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
-            return self
-        raise RuntimeError(f"could not take the lock {self.path}")
-
-    def _holder(self) -> int | None:
-        try:
-            return int(self.path.read_text().strip() or "x")
-        except (OSError, ValueError):
-            return None
-
-    def __exit__(self, *exc) -> None:
-        if self._holder() == os.getpid():
-            self.path.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def make_ema(cfg: DictConfig, models: nn.Module) -> AveragedModel:
     return AveragedModel(models, multi_avg_fn=get_ema_multi_avg_fn(cfg.train.ema_decay), use_buffers=True)
-
-
-def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger | None:
-    """wandb (offline unless ``logger.mode=online``), csv, or none."""
-    backend = cfg.logger.backend
-    if backend in ("none", None, ""):
-        return None
-    if backend not in ("wandb", "csv"):
-        raise ValueError(f"unknown logger backend {backend!r}: expected wandb, csv or none")
-    kwargs = {}
-    if backend == "wandb":
-        kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "offline": cfg.logger.mode == "offline",
-                                  "config": OmegaConf.to_container(cfg, resolve=True)}
-    logger = get_logger(backend, logger_name=str(Path(cfg.logger.dir) / backend), experiment_name=name,
-                        state_dict=state, **kwargs)
-    return logger
-
-
-def close_logger(logger: Logger | None) -> None:
-    """End the logger's run (a wandb run is finished, so the next recipe stage starts its own)."""
-    finish = getattr(getattr(logger, "experiment", None), "finish", None)
-    if callable(finish):
-        finish()
 
 
 def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int | None = None):

@@ -7,6 +7,7 @@ becomes part of the observation the planner conditions on.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import urllib.error
@@ -47,6 +48,15 @@ class OfflineData:
     @property
     def num_episodes(self) -> int:
         return int(self.transitions["episode"].unique().numel())
+
+    def fingerprint(self) -> str:
+        """A short hash of the content (sizes and per-key sums), to tell datasets apart."""
+        t = self.transitions
+        digest = hashlib.sha256(f"{self.dataset_id}|{t.numel()}|{self.num_episodes}".encode())
+        for key in ("observation", "action", ("next", "reward")):
+            values = t.get(key).double()
+            digest.update(f"{key}|{float(values.sum()):.10e}|{float((values ** 2).sum()):.10e}".encode())
+        return digest.hexdigest()[:16]
 
     def normalized_score(self, episode_return: float | np.ndarray) -> float | np.ndarray:
         """``100 * (return - ref_min) / (ref_max - ref_min)``, as D4RL reports scores."""

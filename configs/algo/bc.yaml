@@ -1,0 +1,12 @@
+# Behaviour cloning: a deterministic tanh MLP (256x256) regressing the dataset's actions
+# (mean squared error, torchrl's BCLoss), states normalized, lr 3e-4, batch 256, 50k steps.
+name: bc
+actor: deterministic
+hidden_sizes: [256, 256]
+steps: 50000
+batch_size: 256
+actor_lr: 3.0e-4
+actor_cosine: false
+loss_function: l2
+reward_normalization: none
+normalize_observations: true

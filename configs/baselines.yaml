@@ -1,0 +1,42 @@
+# torchrl's offline-RL methods on the planners' datasets (the sanity bar of Table 1):
+#   python sota-implementations/baselines/train.py task=hopper_medium algo=iql
+# algo: iql | cql | td3bc | bc (configs/algo/*.yaml hold each method's published hyperparameters)
+defaults:
+  - task: hopper_medium
+  - algo: iql
+  - _self_
+
+seed: 0
+run_dir: runs/baselines/${task.name}-${algo.name}-s${seed}
+device: auto             # auto: cuda when available, else cpu
+
+dataset:
+  spec: ${task.dataset}
+  download: false
+
+train:
+  steps: ${algo.steps}
+  batch_size: ${algo.batch_size}
+  log_every: 1000
+  checkpoint_every: 10000
+  resume: true
+  allow_other_dataset: false
+  threads: 1
+
+evaluate:
+  episodes: 15           # 3 rounds of 5 envs: 3 evaluation seeds (seed + 1000 r), as the planners' evaluation
+  num_envs: 5
+  max_steps: null        # default: the dataset's evaluation episode length
+  out_dir: ${run_dir}/eval
+
+logger:
+  backend: wandb         # wandb (offline by default) | csv | none
+  project: torchrl_tdp
+  mode: offline
+  dir: ${run_dir}
+
+hydra:
+  run:
+    dir: ${run_dir}/hydra/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,189 @@
+"""Train and evaluate one of torchrl's offline-RL methods on a planner dataset.
+
+    python sota-implementations/baselines/train.py task=hopper_medium algo=iql
+    python sota-implementations/baselines/train.py task=hopper_medium_replay algo=td3bc seed=1
+
+``algo``: iql (torchrl ``IQLLoss``), cql (``CQLLoss``), td3bc (``TD3BCLoss``), bc (``BCLoss``);
+each config in ``configs/algo/`` gives the method's published hyperparameters. The data are the
+task's dataset (the same transitions the planners train on), in a torchrl replay buffer.
+Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
+``train.checkpoint_every`` steps and a run started again resumes; a finished run only evaluates.
+The evaluation (``<evaluate.out_dir>/results.json``, the same format and evaluation seeds as the
+planners' ``evaluate.py``) runs the actor's deterministic action on ``evaluate.num_envs``
+batched envs until ``evaluate.episodes`` episodes.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from utils import (  # noqa: E402
+    is_finite,
+    loss_terms,
+    make_actor_schedule,
+    make_eval_env,
+    make_loss,
+    make_models,
+    make_optimizers,
+    make_replay_buffer,
+    observation_stats,
+    reward_scale,
+    updates_targets,
+    validate_config,
+)
+
+from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.data import load_offline_data  # noqa: E402
+from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.factory import resolve_device  # noqa: E402
+from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything  # noqa: E402
+
+
+def train(cfg: DictConfig) -> dict:
+    """Train (or resume) ``cfg.algo`` on ``cfg.dataset.spec``, then evaluate; returns the result."""
+    validate_config(cfg)
+    with RunLock(Path(cfg.run_dir)):
+        return _train(cfg)
+
+
+def _train(cfg: DictConfig) -> dict:
+    torch.set_num_threads(cfg.train.threads)
+    seed_everything(cfg.seed)
+    run_dir, out_dir = Path(cfg.run_dir), Path(cfg.evaluate.out_dir)
+    check_writable(out_dir)  # before training, not after it
+    ckpt_path = run_dir / "checkpoint.pt"
+    for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp"):  # left by a killed write
+        stale.unlink(missing_ok=True)
+    device = resolve_device(cfg.device)
+    data = load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
+    fingerprint = data.fingerprint()
+    obs_loc, obs_scale = observation_stats(data) if cfg.algo.normalize_observations else (None, None)
+    rew_scale = reward_scale(cfg, data)
+    buffer = make_replay_buffer(data, cfg.train.batch_size, obs_loc, obs_scale, rew_scale)
+    print(f"[baselines] {cfg.algo.name} on {data.dataset_id}: {data.transitions.numel()} transitions, "
+          f"reward scale {rew_scale:.4g}")
+    probe = make_eval_env(data.eval_env_spec, 1, obs_loc, obs_scale)
+    action_spec = probe.action_spec_unbatched
+    check_dimensions({"obs_dim": data.obs_dim, "action_dim": data.action_dim},
+                     probe.observation_spec["observation"].shape[-1], action_spec.shape[-1], "the evaluation env")
+    probe.close()
+    models = make_models(cfg, data.obs_dim, action_spec).to(device)
+    loss, target_update = make_loss(cfg, models, action_spec)
+    loss = loss.to(device)
+    optimizers = make_optimizers(cfg, loss)
+    schedule = make_actor_schedule(cfg, optimizers["actor"])
+    step, logger_state = 0, None
+    if cfg.train.resume and ckpt_path.exists():
+        bundle = load_checkpoint(ckpt_path)
+        if bundle.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
+            raise ValueError(f"checkpoint {ckpt_path} was trained with algo {bundle.get('algo')}, not "
+                             f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
+        trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
+        if trained_on != (data.dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
+            raise ValueError(f"checkpoint {ckpt_path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), "
+                             f"not on {data.dataset_id} (fingerprint {fingerprint}): use another run_dir, or "
+                             "train.allow_other_dataset=true to fine-tune on it")
+        loss.load_state_dict(bundle["models"])
+        for name, state in bundle["optimizers"].items():
+            optimizers[name].load_state_dict(state)
+        if schedule is not None:
+            schedule.load_state_dict(bundle["schedule"])
+        torch.set_rng_state(bundle["rng_state"])
+        step, logger_state = bundle["step"], bundle.get("logger")
+        print(f"[baselines] resumed from {ckpt_path} at step {step}")
+    logger = make_logger(cfg, f"baseline-{cfg.task.name}-{cfg.algo.name}-s{cfg.seed}", logger_state)
+    if logger is not None and step == 0:
+        logger.log_hparams(cfg)
+
+    def checkpoint(at_step: int) -> None:
+        save_checkpoint(ckpt_path, {
+            "step": at_step, "config": OmegaConf.to_container(cfg, resolve=True),
+            "algo": OmegaConf.to_container(cfg.algo, resolve=True),
+            "obs_dim": data.obs_dim, "action_dim": data.action_dim, "models": loss.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
+            "schedule": schedule.state_dict() if schedule is not None else None,
+            "rng_state": torch.get_rng_state(),
+            "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale},
+            "dataset_id": data.dataset_id, "dataset_fingerprint": fingerprint,
+            "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
+            "eval_env_spec": data.eval_env_spec,
+            "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+        })
+
+    bar = tqdm(total=cfg.train.steps, initial=step, desc=f"train {cfg.algo.name}", unit="step")
+    window_start, window_steps = time.perf_counter(), 0
+    while step < cfg.train.steps:
+        batch = buffer.sample().to(device)
+        terms = loss_terms(cfg, loss, batch, step + 1)
+        if not is_finite(terms):
+            raise FloatingPointError(
+                f"training diverged at step {step + 1}: non-finite "
+                f"{', '.join(f'{k}={float(v):.4g}' for k, v in terms.items())}; nothing was written")
+        for opt in optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        sum(v for k, v in terms.items() if k.startswith("loss_")).backward()
+        for opt in optimizers.values():
+            opt.step()
+        if schedule is not None:
+            schedule.step()
+        step += 1
+        window_steps += 1
+        if target_update is not None and updates_targets(cfg, step):
+            target_update.step()
+        if step % cfg.train.log_every == 0 or step == cfg.train.steps:
+            metrics = {k: float(v.detach()) for k, v in terms.items()}
+            metrics["steps_per_s"] = window_steps / (time.perf_counter() - window_start)
+            window_start, window_steps = time.perf_counter(), 0
+            bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k in ("loss_actor", "loss_qvalue", "loss_bc")})
+            if logger is not None:
+                for key, value in metrics.items():
+                    logger.log_scalar(f"train/{key}", value, step=step)
+        if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
+            checkpoint(step)
+        bar.update(1)
+    bar.close()
+    result = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
+    (out_dir / "results.json").write_text(json.dumps(
+        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "step": step, "max_steps": result.pop("max_steps"),
+         "results": {cfg.algo.name: result}}, indent=2))
+    if logger is not None:
+        for key in ("score_mean", "return_mean", "decisions_per_s"):
+            if key in result:
+                logger.log_scalar(f"eval/{key}", result[key], step=step)
+    close_logger(logger)
+    score = f"score {result['score_mean']:.1f} ± {result['score_se']:.1f}, " if "score_mean" in result else ""
+    print(f"[baselines] {cfg.algo.name}: {score}return {result['return_mean']:.1f} over {result['episodes']} episodes")
+    return result
+
+
+def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device) -> dict:
+    """The actor's deterministic action on the dataset's env (the planners' evaluation seeds)."""
+    max_steps = cfg.evaluate.max_steps or (data.eval_env_spec or {}).get("max_episode_steps") or 1000
+    num_envs = min(cfg.evaluate.num_envs, cfg.evaluate.episodes)
+    env = make_eval_env(data.eval_env_spec, num_envs, obs_loc, obs_scale, max_steps=max_steps)
+    ref = (data.ref_min_score, data.ref_max_score) if data.ref_min_score is not None else None
+    actor.eval()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        result = evaluate_planner(env, actor.to(device), cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed,
+                                  progress=f"evaluate {cfg.algo.name}")
+    env.close()
+    return {**result, "max_steps": max_steps}
+
+
+@hydra.main(config_path="../../configs", config_name="baselines", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    main()

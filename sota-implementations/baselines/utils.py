@@ -1,0 +1,223 @@
+"""``make_*`` builders of the offline-RL baselines: torchrl's IQL, CQL, TD3+BC and BC losses on the
+planners' datasets, with torchrl modules and a torchrl replay buffer."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn.distributions import NormalParamExtractor
+from torch import nn
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+from torchrl.envs import Compose, EnvBase, ObservationNorm, RewardScaling
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
+from torchrl.objectives import BCLoss, CQLLoss, IQLLoss, LossModule, SoftUpdate, TD3BCLoss
+
+from torchrl_tdp.data.offline import OfflineData
+from torchrl_tdp.envs import env_from_spec, make_env
+from torchrl_tdp.runs import check_rules, integer, number
+
+ALGOS = ("iql", "cql", "td3bc", "bc")
+ACTORS = {"iql": "tanh_normal", "cql": "tanh_normal", "td3bc": "deterministic", "bc": "deterministic"}
+
+COMMON_RULES = {
+    "train.steps": integer(1), "train.batch_size": integer(1), "train.log_every": integer(1),
+    "train.checkpoint_every": integer(1), "train.threads": integer(1),
+    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
+}
+CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": number(0, 1, low_open=True),
+                "algo.tau": number(0, 1, low_open=True)}
+ALGO_RULES = {
+    "iql": {**CRITIC_RULES, "algo.expectile": number(0, 1, low_open=True), "algo.temperature": number(0, 1e6, low_open=True)},
+    "cql": {**CRITIC_RULES, "algo.min_q_weight": number(0, 1e6), "algo.temperature": number(0, 1e6, low_open=True),
+            "algo.num_random": integer(1), "algo.bc_steps": integer(0)},
+    "td3bc": {**CRITIC_RULES, "algo.alpha": number(0, 1e6), "algo.policy_noise": number(0, 1e6),
+              "algo.noise_clip": number(0, 1e6), "algo.policy_update_delay": integer(1)},
+    "bc": {},
+}
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Refuse an unknown algo, a mismatched actor or out-of-range settings before any work."""
+    if cfg.algo.name not in ALGOS:
+        raise ValueError(f"config algo.name={cfg.algo.name!r} is invalid: expected one of {ALGOS}")
+    if cfg.algo.actor != ACTORS[cfg.algo.name]:
+        raise ValueError(f"config algo.actor={cfg.algo.actor!r} is invalid for {cfg.algo.name}: "
+                         f"it trains a {ACTORS[cfg.algo.name]} actor")
+    if cfg.algo.reward_normalization not in ("returns", "none"):
+        raise ValueError(f"config algo.reward_normalization={cfg.algo.reward_normalization!r} is invalid: "
+                         "expected returns or none")
+    hidden = list(cfg.algo.hidden_sizes)
+    if not hidden or not all(integer(1)[0](h) for h in hidden):
+        raise ValueError(f"config algo.hidden_sizes={hidden!r} is invalid: expected a list of integers >= 1")
+    check_rules(cfg, {**COMMON_RULES, **ALGO_RULES[cfg.algo.name]})
+    if cfg.evaluate.max_steps is not None and not integer(1)[0](cfg.evaluate.max_steps):
+        raise ValueError(f"config evaluate.max_steps={cfg.evaluate.max_steps!r} is invalid: expected null or an integer >= 1")
+
+
+def observation_stats(data: OfflineData) -> tuple[torch.Tensor, torch.Tensor]:
+    """The dataset's observation mean and standard deviation (floored at 1e-3) ``[obs_dim]``."""
+    obs = data.transitions["observation"]
+    return obs.mean(0), obs.std(0).clamp_min(1e-3)
+
+
+def reward_scale(cfg: DictConfig, data: OfflineData) -> float:
+    """IQL's locomotion reward scale ``1000 / (max - min episode return)``; 1 without it."""
+    if cfg.algo.reward_normalization == "none":
+        return 1.0
+    t = data.transitions
+    returns = torch.zeros(int(t["episode"].max()) + 1).index_add_(0, t["episode"], t["next", "reward"].reshape(-1))
+    spread = float(returns.max() - returns.min())
+    if not spread > 0:
+        raise ValueError(f"dataset {data.dataset_id}: every episode has the same return, reward_normalization=returns "
+                         "cannot scale by their spread (use algo.reward_normalization=none)")
+    return 1000.0 / spread
+
+
+def make_replay_buffer(data: OfflineData, batch_size: int, obs_loc: torch.Tensor | None,
+                       obs_scale: torch.Tensor | None, rew_scale: float) -> TensorDictReplayBuffer:
+    """Every transition in a ``LazyTensorStorage``, sampled uniformly; observations standardized
+    and rewards scaled at sampling by torchrl transforms (the stored data stay as loaded)."""
+    transforms = []
+    if obs_loc is not None:
+        transforms.append(ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation", ("next", "observation")],
+                                          standard_normal=True))
+    if rew_scale != 1.0:
+        transforms.append(RewardScaling(loc=0.0, scale=rew_scale, in_keys=[("next", "reward")], standard_normal=False))
+    transitions = data.transitions.exclude("episode", "step")
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.numel()), sampler=RandomSampler(),
+                                    batch_size=batch_size, transform=Compose(*transforms) if transforms else None)
+    buffer.extend(transitions)
+    return buffer
+
+
+def make_eval_env(spec: dict | None, num_envs: int, obs_loc: torch.Tensor | None, obs_scale: torch.Tensor | None,
+                  max_steps: int | None = None) -> EnvBase:
+    """The dataset's evaluation env, batched, with the training data's observation standardization."""
+    if not spec:
+        raise ValueError("the dataset records no evaluation environment (no env spec): cannot evaluate")
+    env_id, kwargs = env_from_spec(spec)
+    if max_steps:
+        kwargs["max_episode_steps"] = max_steps
+    env = make_env(env_id, kwargs, num_envs=num_envs)
+    if obs_loc is not None:
+        env = env.append_transform(ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation"],
+                                                   standard_normal=True))
+    return env
+
+
+def make_actor(cfg: DictConfig, obs_dim: int, action_spec) -> TensorDictModule:
+    """``observation -> action``: a TanhNormal policy (IQL, CQL; its mode when evaluated) or a
+    deterministic tanh MLP scaled to the action bounds (TD3+BC, BC)."""
+    act_dim = action_spec.shape[-1]
+    hidden = list(cfg.algo.hidden_sizes)
+    if cfg.algo.actor == "deterministic":
+        net = MLP(in_features=obs_dim, out_features=act_dim, num_cells=hidden, activation_class=nn.ReLU)
+        return TensorDictSequential(
+            TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
+            TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
+        )
+    net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=nn.ReLU),
+                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=0.1))
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
+        default_interaction_type=ExplorationType.RANDOM, return_log_prob=False,
+    )
+
+
+def make_models(cfg: DictConfig, obs_dim: int, action_spec) -> nn.ModuleDict:
+    """The actor and, for the value-based methods, a Q network (and IQL's state-value network)."""
+    act_dim = action_spec.shape[-1]
+    hidden = list(cfg.algo.hidden_sizes)
+    models = nn.ModuleDict({"actor": make_actor(cfg, obs_dim, action_spec)})
+    if cfg.algo.name != "bc":
+        models["qvalue"] = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=hidden,
+                                             activation_class=nn.ReLU), in_keys=["observation", "action"])
+    if cfg.algo.name == "iql":
+        models["value"] = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=hidden,
+                                            activation_class=nn.ReLU), in_keys=["observation"])
+    return models
+
+
+def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[LossModule, SoftUpdate | None]:
+    """torchrl's loss for ``cfg.algo`` and its target-network updater (none for BC)."""
+    a = cfg.algo
+    if a.name == "bc":
+        return BCLoss(models["actor"], loss_function=a.loss_function), None
+    if a.name == "iql":
+        loss = IQLLoss(models["actor"], models["qvalue"], models["value"], loss_function=a.loss_function,
+                       temperature=a.temperature, expectile=a.expectile)
+    elif a.name == "cql":
+        loss = CQLLoss(models["actor"], models["qvalue"], loss_function=a.loss_function, temperature=a.temperature,
+                       min_q_weight=a.min_q_weight, max_q_backup=a.max_q_backup,
+                       deterministic_backup=a.deterministic_backup, num_random=a.num_random,
+                       with_lagrange=a.with_lagrange, lagrange_thresh=a.lagrange_thresh, action_spec=action_spec)
+    else:
+        loss = TD3BCLoss(models["actor"], models["qvalue"], action_spec=action_spec, alpha=a.alpha,
+                         policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function=a.loss_function)
+    loss.make_value_estimator(gamma=a.gamma)
+    return loss, SoftUpdate(loss, tau=a.tau)
+
+
+def make_optimizers(cfg: DictConfig, loss: LossModule) -> dict[str, torch.optim.Optimizer]:
+    """One Adam per trained part: ``actor`` (lr ``algo.actor_lr``), ``critic`` (Q and value
+    networks, ``algo.critic_lr``) and CQL's entropy temperature ``alpha``."""
+    parts = {"actor": list(loss.actor_network_params.flatten_keys().values())}
+    if cfg.algo.name != "bc":
+        critic = list(loss.qvalue_network_params.flatten_keys().values())
+        if cfg.algo.name == "iql":
+            critic += list(loss.value_network_params.flatten_keys().values())
+        parts["critic"] = critic
+    if cfg.algo.name == "cql":
+        parts["alpha"] = [loss.log_alpha] + ([loss.log_alpha_prime] if cfg.algo.with_lagrange else [])
+    lrs = {"actor": cfg.algo.actor_lr, "critic": cfg.algo.get("critic_lr"), "alpha": cfg.algo.get("critic_lr")}
+    return {name: torch.optim.Adam(params, lr=lrs[name]) for name, params in parts.items()}
+
+
+def make_actor_schedule(cfg: DictConfig, optimizer: torch.optim.Optimizer):
+    """IQL's cosine decay of the actor's learning rate over ``train.steps`` (``None`` without it)."""
+    if not cfg.algo.actor_cosine:
+        return None
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=cfg.train.steps)
+
+
+def loss_terms(cfg: DictConfig, loss: LossModule, batch: TensorDict, step: int) -> dict[str, torch.Tensor]:
+    """The loss terms optimized at ``step`` (1-based) and the values logged with them.
+
+    IQL: actor, Q and value losses. CQL: Q plus the conservative penalty, the entropy
+    temperature, and the actor by behaviour cloning for ``bc_steps`` steps, then by SAC's
+    objective. TD3+BC: the Q loss at every step, the actor every ``policy_update_delay`` steps.
+    """
+    name = cfg.algo.name
+    if name == "td3bc":
+        q_loss, metadata = loss.qvalue_loss(batch)
+        terms = {"loss_qvalue": q_loss}
+        if step % cfg.algo.policy_update_delay == 0:
+            terms["loss_actor"], actor_meta = loss.actor_loss(batch)
+            metadata = {**metadata, **actor_meta}
+        return {**terms, **{k: v.mean() for k, v in metadata.items() if k in ("bc_loss", "lmbd")}}
+    out = loss(batch)
+    if name == "cql":
+        actor = out["loss_actor_bc"] if step <= cfg.algo.bc_steps else out["loss_actor"]
+        terms = {"loss_actor": actor, "loss_qvalue": out["loss_qvalue"], "loss_cql": out["loss_cql"],
+                 "loss_alpha": out["loss_alpha"], "alpha": out["alpha"]}
+        if cfg.algo.with_lagrange:
+            terms["loss_alpha_prime"] = out["loss_alpha_prime"]
+        return terms
+    return {k: out[k] for k in out.keys() if k.startswith("loss_")}
+
+
+def updates_targets(cfg: DictConfig, step: int) -> bool:
+    """Whether the target networks move after ``step``: every step, TD3+BC with its actor."""
+    return cfg.algo.name != "td3bc" or step % cfg.algo.policy_update_delay == 0
+
+
+def is_finite(terms: dict[str, Any]) -> bool:
+    return all(math.isfinite(float(v.detach())) for v in terms.values())

@@ -1,0 +1,110 @@
+"""The torchrl offline-RL baselines recipe (sota-implementations/baselines) on tiny Hopper data."""
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "sota-implementations" / "baselines"
+TINY = ["algo.hidden_sizes=[16,16]", "train.batch_size=16", "train.log_every=5", "train.checkpoint_every=10",
+        "evaluate.episodes=2", "evaluate.num_envs=2", "evaluate.max_steps=15", "logger.backend=csv"]
+
+
+def _utils():
+    """The recipe's utils under its own module name (the TDP recipe has a ``utils`` too)."""
+    spec = importlib.util.spec_from_file_location("baselines_utils", RECIPE / "utils.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("baselines", overrides=list(overrides))
+
+
+def _run(tmp_path, algo, *overrides):
+    run_dir = tmp_path / algo
+    subprocess.run([sys.executable, str(RECIPE / "train.py"), f"algo={algo}", f"run_dir={run_dir}", *TINY, *overrides],
+                   check=True, cwd=ROOT, capture_output=True)
+    return run_dir
+
+
+@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc", "bc"])
+def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo):
+    run_dir = _run(tmp_path, algo, "train.steps=12")
+    results = json.loads((run_dir / "eval" / "results.json").read_text())
+    assert results["step"] == 12 and results["dataset"] == "minari:tdp/hopper/medium-v0"
+    result = results["results"][algo]
+    assert result["episodes"] == 2 and len(result["returns"]) == 2
+    assert "score_mean" in result and "denoise_steps_per_decision" not in result  # a policy, not a planner
+    bundle = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert bundle["step"] == 12 and bundle["algo"]["name"] == algo
+    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc"))
+
+
+def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hopper_data, tmp_path):
+    run_dir = _run(tmp_path, "bc", "train.steps=10")
+    _run(tmp_path, "bc", "train.steps=20")
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["step"] == 20
+    steps = [int(line.split(",")[0]) for line in (next(run_dir.glob("csv/*/scalars/train/loss_bc.csv"))).read_text().split()]
+    assert steps == [5, 10, 15, 20]  # resumed at 10: no step was trained twice
+    with pytest.raises(subprocess.CalledProcessError) as err:
+        _run(tmp_path, "bc", "train.steps=30", "algo.actor_lr=1e-2")
+    assert b"was trained with algo" in err.value.stderr
+
+
+def test_bc_loss_decreases_on_the_data(hopper_data):
+    utils = _utils()
+    from torchrl_tdp.data import load_offline_data
+
+    cfg = _cfg("algo=bc", "algo.hidden_sizes=[32,32]", "train.batch_size=64")
+    data = load_offline_data(cfg.dataset.spec)
+    loc, scale = utils.observation_stats(data)
+    buffer = utils.make_replay_buffer(data, 64, loc, scale, 1.0)
+    env = utils.make_eval_env(data.eval_env_spec, 1, loc, scale)
+    models = utils.make_models(cfg, data.obs_dim, env.action_spec_unbatched)
+    loss, target = utils.make_loss(cfg, models, env.action_spec_unbatched)
+    optimizer = utils.make_optimizers(cfg, loss)["actor"]
+    assert target is None
+    batch = buffer.sample()
+    first = float(loss(batch)["loss_bc"].detach())
+    for step in range(300):
+        optimizer.zero_grad()
+        utils.loss_terms(cfg, loss, buffer.sample(), step + 1)["loss_bc"].backward()
+        optimizer.step()
+    assert float(loss(batch)["loss_bc"].detach()) < 0.7 * first  # the sampled actions' noise is the floor
+
+
+def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_data):
+    utils = _utils()
+    from torchrl_tdp.data import load_offline_data
+
+    cfg = _cfg("algo=iql")
+    data = load_offline_data(cfg.dataset.spec)
+    scale = utils.reward_scale(cfg, data)
+    t = data.transitions
+    returns = torch.zeros(int(t["episode"].max()) + 1).index_add_(0, t["episode"], t["next", "reward"].reshape(-1))
+    assert scale == pytest.approx(1000.0 / float(returns.max() - returns.min()))
+    loc, std = utils.observation_stats(data)
+    batch = utils.make_replay_buffer(data, 64, loc, std, scale).sample()
+    raw = t[batch["index"]]  # the stored transitions stay as loaded; the sample is transformed
+    torch.testing.assert_close(batch["observation"], (raw["observation"] - loc) / std)
+    torch.testing.assert_close(batch["next", "observation"], (raw["next", "observation"] - loc) / std)
+    torch.testing.assert_close(batch["next", "reward"], raw["next", "reward"] * scale)
+    torch.testing.assert_close(batch["action"], raw["action"])
+
+
+@pytest.mark.parametrize("override, message", [
+    ("algo.expectile=1.5", "algo.expectile"), ("algo.actor=deterministic", "algo.actor"),
+    ("algo.hidden_sizes=[]", "algo.hidden_sizes"), ("train.steps=0", "train.steps"),
+    ("algo.reward_normalization=max", "reward_normalization"),
+])
+def test_bad_settings_are_refused_by_name(override, message):
+    with pytest.raises(ValueError, match=message):
+        _utils().validate_config(_cfg("algo=iql", override))

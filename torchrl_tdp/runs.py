@@ -1,0 +1,130 @@
+"""What every recipe run shares: seeding, config range checks, a run-dir lock, the logger.
+
+Used by the TDP recipes (``sota-implementations/tdp``) and the offline-RL baselines
+(``sota-implementations/baselines``), so both refuse bad settings, lock and log the same way.
+"""
+from __future__ import annotations
+
+import math
+import os
+import random
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import Logger, get_logger
+
+Rule = tuple[Callable[[Any], bool], str]
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def integer(minimum: int) -> Rule:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum, f"an integer >= {minimum}"
+
+
+def number(low: float, high: float, low_open: bool = False) -> Rule:
+    def ok(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
+            low < v if low_open else low <= v) and v <= high
+    return ok, f"a finite number in {'(' if low_open else '['}{low}, {high}]"
+
+
+def check_rules(cfg: DictConfig, rules: dict[str, Rule]) -> None:
+    """Raise ``ValueError`` naming the first key of ``rules`` whose value in ``cfg`` is out of range."""
+    for key, (ok, expected) in rules.items():
+        value = OmegaConf.select(cfg, key)
+        if not ok(value):
+            raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
+
+
+def check_writable(out_dir: Path) -> None:
+    """Create ``out_dir`` and prove a file can be written there, or fail now with a clear error."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".write_probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise PermissionError(f"evaluate.out_dir {out_dir} is not writable ({err}): choose another out_dir") from err
+
+
+class RunLock:
+    """``run_dir/.lock`` held for the life of a run: a second run into the same ``run_dir``
+    is refused while the first one's process is alive (a stale lock is taken over)."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+
+    def __enter__(self) -> "RunLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                pid = self._holder()
+                if pid is not None and _alive(pid):
+                    raise RuntimeError(
+                        f"{self.path.parent} is in use by another run (pid {pid}): wait for it or use another run_dir"
+                    ) from None
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(str(os.getpid()))
+            return self
+        raise RuntimeError(f"could not take the lock {self.path}")
+
+    @staticmethod
+    def holder(run_dir: Path) -> int | None:
+        """The pid of the live process holding ``run_dir``'s lock, or ``None``."""
+        pid = RunLock(run_dir)._holder()
+        return pid if pid is not None and _alive(pid) else None
+
+    def _holder(self) -> int | None:
+        try:
+            return int(self.path.read_text().strip() or "x")
+        except (OSError, ValueError):
+            return None
+
+    def __exit__(self, *exc) -> None:
+        if self._holder() == os.getpid():
+            self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger | None:
+    """wandb (offline unless ``logger.mode=online``), csv, or none."""
+    backend = cfg.logger.backend
+    if backend in ("none", None, ""):
+        return None
+    if backend not in ("wandb", "csv"):
+        raise ValueError(f"unknown logger backend {backend!r}: expected wandb, csv or none")
+    kwargs = {}
+    if backend == "wandb":
+        kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "offline": cfg.logger.mode == "offline",
+                                  "config": OmegaConf.to_container(cfg, resolve=True)}
+    logger = get_logger(backend, logger_name=str(Path(cfg.logger.dir) / backend), experiment_name=name,
+                        state_dict=state, **kwargs)
+    return logger
+
+
+def close_logger(logger: Logger | None) -> None:
+    """End the logger's run (a wandb run is finished, so the next recipe stage starts its own)."""
+    finish = getattr(getattr(logger, "experiment", None), "finish", None)
+    if callable(finish):
+        finish()

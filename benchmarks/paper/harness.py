@@ -1,0 +1,432 @@
+"""The cells of the paper reproduction: what each table needs, how a cell is run, where it lands.
+
+A cell is one evaluated number: a method (a planner on a trained model, a torchrl baseline, or
+the dataset itself) on one task and training seed, possibly with a sweep value. Each finished
+cell is written at once, atomically, to ``benchmarks/paper/results/cells/<task>/s<seed>/<name>.json``
+(result, command, commit, date), so a killed run resumes at the first missing cell. A cell
+being computed holds a lock file; a second harness process skips it and takes the next one,
+so two processes can share one table. Models are trained (or resumed) on demand in
+``runs/paper/<task>-<profile>-s<seed>``.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+RUNS = ROOT / "runs" / "paper"
+TABLES = ("table1", "fig3", "table2", "fig5", "table4")
+
+
+def load_protocol(path: Path = HERE / "protocol.yaml") -> dict[str, Any]:
+    protocol = yaml.safe_load(path.read_text())
+    from torchrl_tdp.evaluation import CRITERION_QUANTILES
+
+    wanted = set(protocol["calibration"]["quantiles"]) | {protocol["calibration"]["main_quantile"]}
+    if not wanted <= set(CRITERION_QUANTILES):
+        raise ValueError(f"protocol calibration quantiles {sorted(wanted)} must be among those evaluations report: "
+                         f"{CRITERION_QUANTILES}")
+    return protocol
+
+
+def load_paper_numbers(path: Path = HERE / "paper_numbers.yaml") -> dict[str, Any]:
+    return yaml.safe_load(path.read_text())
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One number of a table. ``name`` is the method, with ``@variant`` for a sweep point.
+
+    ``planner`` + ``profile``: evaluate ``planner`` of ``configs/config.yaml`` on the model of
+    (``task``, ``profile``, ``seed``) with hydra ``overrides``; ``calibrated``: the criterion whose
+    calibrated threshold it gets (``quantile``: which one). ``algo``: a torchrl baseline.
+    ``data``: the dataset's own returns. ``calibrate``: a calibration run of that criterion.
+    """
+
+    task: str
+    seed: int
+    name: str
+    profile: str | None = None
+    planner: str | None = None
+    overrides: tuple[str, ...] = ()
+    calibrated: str | None = None
+    quantile: float | None = None
+    algo: str | None = None
+    data: bool = False
+    calibrate: str | None = None
+
+    @property
+    def id(self) -> str:
+        return f"{self.task}/s{self.seed}/{self.name}"
+
+    @property
+    def path(self) -> Path:
+        return RESULTS / "cells" / f"{self.id}.json"
+
+    def dependencies(self) -> list[Cell]:
+        if self.calibrated is None:
+            return []
+        return [calibration_cell(self.task, self.seed, self.profile, self.calibrated)]
+
+
+def calibration_cell(task: str, seed: int, profile: str, criterion: str) -> Cell:
+    return Cell(task, seed, f"calibration-{profile}-{criterion}", profile=profile, planner="tdp", calibrate=criterion)
+
+
+def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | None = None,
+                overrides: tuple[str, ...] = (), **changes) -> Cell:
+    """The cell of ``protocol.methods[method]`` (``name``/``overrides``/fields changed for a sweep)."""
+    spec = protocol["methods"][method]
+    cell = Cell(task, seed, name or method, profile=spec.get("profile"), planner=spec.get("planner"),
+                calibrated=spec.get("calibrated"), algo=spec.get("algo"), data=bool(spec.get("data")),
+                quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None)
+    fields = {**asdict(cell), "overrides": tuple(overrides), **changes}
+    return Cell(**fields)
+
+
+def seeds_for(protocol: dict, task: str, table: str) -> list[int]:
+    """Training seeds of ``task`` in ``table``: table1 uses every seed, the sweeps the first."""
+    seeds = protocol["seeds"].get(task, protocol["seeds"]["default"])
+    return list(seeds) if table == "table1" else list(seeds[:1])
+
+
+def table_cells(protocol: dict, table: str, tasks: list[str] | None = None,
+                seeds: list[int] | None = None) -> list[Cell]:
+    """Every cell ``table`` shows, for its tasks (or ``tasks``) and seeds (or ``seeds``)."""
+    spec = protocol["tables"][table]
+    cells: list[Cell] = []
+    for task in tasks or spec["tasks"]:
+        for seed in seeds if seeds is not None else seeds_for(protocol, task, table):
+            cells.extend(_cells_of(protocol, table, spec, task, seed))
+    return cells
+
+
+def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> list[Cell]:
+    def cell(method, name=None, overrides=(), **changes):
+        return method_cell(protocol, task, seed, method, name, tuple(overrides), **changes)
+
+    if table == "table1":
+        return [cell(m) for m in spec["methods"]]
+    if table == "fig3":
+        out = [cell("tdp")]
+        for n in spec["intervals"]:
+            out += [cell("diffuser", f"diffuser@n={n}", [f"planners.diffuser_interval.replan_interval={n}"],
+                         planner="diffuser_interval"),
+                    cell("dd", f"dd@n={n}", [f"planners.dd.replan_interval={n}"]),
+                    cell("tdp", f"tdp_fixed@n={n}", ["planners.tdp.replan=interval", f"planners.tdp.interval={n}"],
+                         calibrated=None, quantile=None)]
+        return out
+    if table == "table2":
+        num_candidates = _profile(protocol, "cpu")["num_candidates"]
+        return [cell("tdp"), cell("tdp", "tdp_all", [f"planners.tdp.top_m={num_candidates}"]),
+                cell("tdp", "tdp_best", ["planners.tdp.top_m=1"])]
+    if table == "fig5":
+        out = []
+        for criterion in ("value", "state"):
+            for q in protocol["calibration"]["quantiles"]:
+                if criterion == "value" and q == protocol["calibration"]["main_quantile"]:
+                    out.append(cell("tdp"))  # the same run as Table 1's TDP
+                    continue
+                out.append(cell("tdp", f"tdp_{criterion}@q={q}", [f"planners.tdp.replan={criterion}"],
+                                calibrated=criterion, quantile=q))
+        return out
+    if table == "table4":
+        out = [cell("diffuser"), cell("tdp")]
+        for level in spec["warm_start_levels"]:
+            for method in ("warm_start", "tree_warm_start"):
+                out.append(cell("diffuser", f"{method}@k={level}", [f"planners.{method}.warm_start_level={level}"],
+                                planner=method))
+        for stride in spec["ddim_strides"]:
+            out.append(cell("diffuser", f"ddim@stride={stride}", [f"planners.ddim.stride={stride}"], planner="ddim"))
+        return out
+    raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
+
+
+def _profile(protocol: dict, name: str) -> dict:
+    return yaml.safe_load((ROOT / "configs" / "profile" / f"{name}.yaml").read_text())
+
+
+def read_cell(cell: Cell) -> dict | None:
+    return json.loads(cell.path.read_text()) if cell.path.exists() else None
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    os.replace(tmp, path)
+
+
+def commit() -> str:
+    """The commit the code ran at (``+dirty`` when tracked files differ from it)."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                           text=True).stdout.strip()
+    return f"{head}+dirty" if dirty else head or "unknown"
+
+
+class CellLock:
+    """``<cell>.json.lock`` while a process computes the cell; ``taken`` when a live one holds it."""
+
+    def __init__(self, cell: Cell):
+        self.path = cell.path.with_name(cell.path.name + ".lock")
+        self.taken = False
+
+    def __enter__(self) -> CellLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(self.path.read_text().strip() or "0")
+                os.kill(pid, 0)
+                self.taken = True
+                return self
+            except (ValueError, ProcessLookupError):
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                return self.__enter__()
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self.taken:
+            self.path.unlink(missing_ok=True)
+
+
+class Runner:
+    """Runs cells: trains what is missing, evaluates, writes each result as it exists."""
+
+    def __init__(self, protocol: dict, python: str = sys.executable, dry_run: bool = False,
+                 planner_overrides: tuple[str, ...] = (), baseline_overrides: tuple[str, ...] = ()):
+        self.protocol, self.python, self.dry_run = protocol, python, dry_run
+        self.planner_overrides = tuple(planner_overrides)  # e.g. tiny models in tests
+        self.baseline_overrides = tuple(baseline_overrides)
+        self.commands: list[list[str]] = []
+
+    def run(self, cells: list[Cell]) -> tuple[int, int]:
+        """Compute the missing ``cells`` (dependencies first); returns (computed, skipped)."""
+        computed = skipped = 0
+        for cell in cells:
+            if cell.path.exists():
+                continue
+            try:
+                for dep in cell.dependencies():
+                    if not dep.path.exists() and not self._compute(dep):
+                        raise _Busy(dep.id)
+                if self._compute(cell):
+                    computed += 1
+                else:
+                    skipped += 1
+            except _Busy as busy:
+                print(f"[paper] {cell.id}: waits on {busy} (another process is computing it)")
+                skipped += 1
+        return computed, skipped
+
+    def _compute(self, cell: Cell) -> bool:
+        with CellLock(cell) as lock:
+            if lock.taken:
+                return False
+            if cell.path.exists():  # finished by another process meanwhile
+                return True
+            start = time.perf_counter()
+            print(f"[paper] {cell.id} ...")
+            result, commands = self._result(cell)
+            if self.dry_run:
+                return True
+            payload = {"cell": asdict(cell), "result": result, "commands": commands, "commit": commit(),
+                       "date": datetime.date.today().isoformat(), "seconds": time.perf_counter() - start}
+            _write_json(cell.path, payload)
+            score = result.get("score_mean", result.get("return_mean"))
+            print(f"[paper] {cell.id}: {score if score is None else round(score, 2)} ({payload['seconds']:.0f}s)")
+            return True
+
+    @staticmethod
+    def _rel(path: Path) -> str:
+        return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+    def _exec(self, args: list[str]) -> str:
+        """Run ``python args`` in the repo root (unless a dry run); returns the command line."""
+        self.commands.append([self.python, *args])
+        if not self.dry_run:
+            env = {**os.environ, "OMP_NUM_THREADS": str(self.protocol["train"]["threads"])}
+            subprocess.run([self.python, *args], check=True, cwd=ROOT, env=env)
+        return shlex.join(["python", *args])
+
+    def _result(self, cell: Cell) -> tuple[dict, list[str]]:
+        if cell.data:
+            return ({} if self.dry_run else dataset_result(cell.task)), []
+        if cell.algo is not None:
+            return self._baseline(cell)
+        return self._planner(cell)
+
+    def _baseline(self, cell: Cell) -> tuple[dict, list[str]]:
+        from torchrl_tdp.runs import RunLock
+
+        run_dir = RUNS / "baselines" / f"{cell.task}-{cell.algo}-s{cell.seed}"
+        if RunLock.holder(run_dir) is not None:
+            raise _Busy(f"baseline {run_dir.name}")
+        ev = self.protocol["evaluate"]
+        command = self._exec([
+            "sota-implementations/baselines/train.py", f"task={cell.task}", f"algo={cell.algo}", f"seed={cell.seed}",
+            f"run_dir={self._rel(run_dir)}", f"train.threads={self.protocol['train']['threads']}",
+            f"evaluate.episodes={ev['episodes']}", f"evaluate.num_envs={ev['num_envs']}", *self.baseline_overrides])
+        return self._read_eval(run_dir / "eval" / "results.json", cell.algo), [command]
+
+    def model_dir(self, cell: Cell) -> Path:
+        return RUNS / f"{cell.task}-{cell.profile}-s{cell.seed}"
+
+    def _ensure_model(self, cell: Cell, common: list[str]) -> list[str]:
+        """Train (or resume) the cell's model to ``train.planner_steps``; ``[]`` when it is there."""
+        from torchrl_tdp.checkpoint import load_checkpoint
+        from torchrl_tdp.runs import RunLock
+
+        run_dir, steps = self.model_dir(cell), self.protocol["train"]["planner_steps"]
+        if RunLock.holder(run_dir) is not None:
+            raise _Busy(f"model {run_dir.name}")
+        ckpt = run_dir / "checkpoint.pt"
+        if ckpt.exists() and load_checkpoint(ckpt)["step"] >= steps:
+            return []
+        return self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}", f"train.steps={steps}",
+                           f"train.threads={self.protocol['train']['threads']}"])
+
+    def _planner(self, cell: Cell) -> tuple[dict, list[str]]:
+        run_dir = self.model_dir(cell)
+        common = [f"task={cell.task}", f"profile={cell.profile}", f"run_dir={self._rel(run_dir)}", *self.planner_overrides]
+        train = self._ensure_model(cell, common)
+        out_dir = RUNS / "eval" / cell.task / f"s{cell.seed}" / cell.name
+        if cell.calibrate is not None:
+            cal = self.protocol["calibration"]
+            episodes, seed = cal["episodes"], cell.seed + cal["seed_offset"]
+            overrides = [f"planners.tdp.replan={cell.calibrate}", "planners.tdp.threshold=inf"]
+        else:
+            episodes, seed = self.protocol["evaluate"]["episodes"], cell.seed
+            overrides = list(cell.overrides)
+            if cell.calibrated is not None:
+                overrides.append(f"planners.{cell.planner}.threshold={self.threshold(cell)}")
+        evaluate = self._exec([
+            "sota-implementations/tdp/evaluate.py", *common, f"seed={seed}", f"evaluate.planners=[{cell.planner}]",
+            f"evaluate.episodes={episodes}", f"evaluate.num_envs={self.protocol['evaluate']['num_envs']}",
+            "evaluate.planner_episodes={}", f"evaluate.out_dir={self._rel(out_dir)}",
+            f"train.threads={self.protocol['evaluate']['threads']}", *overrides])
+        return self._read_eval(out_dir / "results.json", cell.planner), [c for c in (train, evaluate) if c]
+
+    def threshold(self, cell: Cell) -> float:
+        """The calibrated threshold of ``cell``: its criterion's ``quantile`` on the calibration run."""
+        if self.dry_run and not cell.dependencies()[0].path.exists():
+            return math.nan
+        calibration = read_cell(cell.dependencies()[0])
+        quantiles = calibration["result"].get("criterion_quantiles")
+        if not quantiles:
+            raise ValueError(f"calibration {cell.dependencies()[0].id} recorded no criterion values")
+        return quantiles[f"q{round(100 * cell.quantile)}"]
+
+    def _read_eval(self, path: Path, name: str) -> dict:
+        if self.dry_run:
+            return {}
+        payload = json.loads(path.read_text())
+        result = dict(payload["results"][name])
+        result.pop("rollouts", None)
+        result["checkpoint_step"] = payload["step"]
+        return result
+
+
+class _Busy(Exception):
+    pass
+
+
+def dataset_result(task: str) -> dict:
+    """The task dataset's own episodes: mean (± se) return and normalized score, as a cell result."""
+    from omegaconf import OmegaConf
+
+    from torchrl_tdp.data import load_offline_data
+
+    spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
+    data = load_offline_data(spec)
+    t = data.transitions
+    returns = np.zeros(int(t["episode"].max()) + 1)
+    np.add.at(returns, t["episode"].numpy(), t["next", "reward"].reshape(-1).numpy())
+    result = {"episodes": int(returns.size), "return_mean": float(returns.mean()),
+              "return_se": float(returns.std(ddof=1) / math.sqrt(returns.size)), "dataset": data.dataset_id,
+              "fingerprint": data.fingerprint()}
+    if data.ref_min_score is not None:
+        scores = data.normalized_score(returns)
+        result.update(score_mean=float(scores.mean()), score_se=float(scores.std(ddof=1) / math.sqrt(scores.size)))
+    return result
+
+
+@dataclass
+class Pooled:
+    """A method's cells over training seeds: per-episode returns, in seed order, and the results."""
+
+    results: list[dict] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=list)
+
+    def add(self, seed: int, result: dict) -> None:
+        self.seeds.append(seed)
+        self.results.append(result)
+
+    def scores(self) -> np.ndarray:
+        out = []
+        for r in self.results:
+            returns = np.asarray(r.get("returns", []))
+            if r.get("ref_scores"):
+                low, high = r["ref_scores"]
+                returns = 100.0 * (returns - low) / (high - low)
+            out.append(returns)
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def mean_se(self) -> tuple[float, float, int]:
+        """Mean and standard error over every episode of every seed (or the dataset's own)."""
+        if len(self.results) == 1 and "returns" not in self.results[0]:  # the dataset row
+            r = self.results[0]
+            return r.get("score_mean", r["return_mean"]), r.get("score_se", r["return_se"]), r["episodes"]
+        s = self.scores()
+        return float(s.mean()), float(s.std(ddof=1) / math.sqrt(s.size)) if s.size > 1 else 0.0, int(s.size)
+
+    def mean(self, key: str) -> float | None:
+        values = [r[key] for r in self.results if key in r]
+        return float(np.mean(values)) if values else None
+
+
+def paired(a: Pooled, b: Pooled) -> tuple[float, float] | None:
+    """Mean ± se of per-episode score differences ``a - b`` over the seeds both have (same
+    evaluation seeds per training seed: episode ``i`` of both starts from the same state)."""
+    diffs = []
+    for seed, ra in zip(a.seeds, a.results):
+        if seed not in b.seeds or "returns" not in ra:
+            continue
+        rb = b.results[b.seeds.index(seed)]
+        if "returns" not in rb:
+            continue
+        n = min(len(ra["returns"]), len(rb["returns"]))
+        sa, sb = Pooled([ra]).scores()[:n], Pooled([rb]).scores()[:n]
+        diffs.append(sa - sb)
+    if not diffs:
+        return None
+    d = np.concatenate(diffs)
+    return float(d.mean()), float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else 0.0
+
+
+def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
+    """``(task, name) -> Pooled`` over the finished ``cells``."""
+    out: dict[tuple[str, str], Pooled] = {}
+    for cell in cells:
+        payload = read_cell(cell)
+        if payload is not None:
+            out.setdefault((cell.task, cell.name), Pooled()).add(cell.seed, payload["result"])
+    return out

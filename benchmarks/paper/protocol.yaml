@@ -1,0 +1,58 @@
+# The protocol behind REPRODUCTION.md, written down once: what is trained, how each cell is
+# evaluated, how replanning thresholds are calibrated, and which cells make each table.
+# Run: python benchmarks/paper/run.py <table1|fig3|table2|fig5|table4|all> [--tasks ...] [--seeds ...]
+
+train:
+  planner_steps: 40000        # the cpu profiles (0.25M-parameter U-Net, H = K = 20), 1 thread each
+  threads: 1                  # two 1-thread jobs side by side on the 2-core machine
+evaluate:
+  episodes: 15                # 3 rounds of 5 batched envs: 3 evaluation seeds (seed + 1000 r, r = 0, 1, 2)
+  num_envs: 5
+  threads: 1
+calibration:                  # replanning thresholds come from these rollouts, never from evaluation episodes
+  episodes: 5
+  seed_offset: 100000         # calibration rounds are seeded seed + 100000 + 1000 r: no evaluation round shares them
+  quantiles: [0.5, 0.75, 0.9, 0.95, 0.99]   # Fig. 5's thresholds: these quantiles of the criterion
+  main_quantile: 0.95         # the threshold of every automatically replanning TDP cell of the other tables
+
+seeds:                        # training seeds per task; every cell of a seed is evaluated on the same seeds
+  default: [0]
+  hopper_medium: [0, 1]
+  hopper_medium_replay: [0, 1]
+  hopper_medium_expert: [0, 1]
+
+# method -> what runs it. profile + planner: a planner cell (the model of task x profile x seed,
+# evaluated with evaluate.py); algo: a torchrl baseline (sota-implementations/baselines);
+# data: the dataset's own mean normalized return. calibrated: the replanning criterion whose
+# calibrated threshold (main_quantile) the planner gets.
+methods:
+  data: {data: true}
+  bc: {algo: bc}
+  cql: {algo: cql}
+  iql: {algo: iql}
+  td3bc: {algo: td3bc}
+  diffuser: {profile: cpu, planner: diffuser}
+  dd: {profile: cpu_dd, planner: dd}
+  tdp: {profile: cpu, planner: tdp, calibrated: value}
+  tdp_unguided: {profile: cpu, planner: unguided, calibrated: value}
+  tdp_bc: {profile: cpu, planner: bc, calibrated: value}
+  tdp_inv: {profile: cpu_inv, planner: tdp, calibrated: value}
+
+tables:
+  table1:
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium, walker2d_medium_replay,
+            walker2d_medium_expert, halfcheetah_medium, halfcheetah_medium_replay, halfcheetah_medium_expert,
+            pointmaze_umaze, pointmaze_medium]
+    methods: [data, bc, cql, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
+  fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    intervals: [1, 2, 4, 8, 16, 32]
+  table2:                     # candidate selection: all M / the best one / the top m of M carried into refinement
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+  fig5:                       # value vs state criterion over the calibrated thresholds
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+  table4:                     # the step-count sweeps of WS, TWS (warm-start level) and DDIM (stride) vs Diffuser
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    warm_start_levels: [2, 5, 10, 15]
+    ddim_strides: [2, 4, 5, 10]
+    keep: 0.95                # the fraction of Diffuser's score a method must keep

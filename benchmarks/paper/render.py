@@ -1,0 +1,238 @@
+"""Tables (markdown) and figures (PNG) of the paper reproduction, from the finished cells.
+
+Every table puts our number (mean ± standard error over every evaluation episode of every
+training seed, on the gymnasium-v5 / gymnasium-robotics data made here) beside the paper's
+(D4RL v2 data), labelled as such; cells not run yet read "not run".
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import harness
+from harness import Pooled, load_paper_numbers, paired, pool, table_cells
+
+NAMES = {
+    "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss)", "cql": "CQL (torchrl CQLLoss)",
+    "iql": "IQL (torchrl IQLLoss)", "td3bc": "TD3+BC (torchrl TD3BCLoss)",
+    "tdp_bc": "control: one unguided TDP sample (M = 1)", "tdp_unguided": "control: TDP without guidance",
+    "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser", "tdp": "TDP", "tdp_inv": "TDP_Inv",
+    "tdp_all": "TDP_All (all M carried)", "tdp_best": "TDP_Best (best 1 carried)",
+    "warm_start": "Warm-Start", "tree_warm_start": "Tree-Warm-Start", "ddim": "DDIM",
+}
+NOT_RUN = "not run"
+DATA_NOTE = ("Ours: data made here (gymnasium v5 MuJoCo from the committed PPO behaviour policies; "
+             "PointMaze on gymnasium-robotics), `cpu` profiles on 2 CPU cores. Paper: D4RL v2 data, "
+             "Diffuser-size models. Only orderings and ratios are comparable.")
+
+
+def _score(p: Pooled | None) -> str:
+    if p is None:
+        return NOT_RUN
+    mean, se, n = p.mean_se()
+    return f"{mean:.1f} ± {se:.1f}"
+
+
+def _delta(a: Pooled | None, b: Pooled | None) -> str:
+    if a is None or b is None or a is b:
+        return "-"
+    d = paired(a, b)
+    return "-" if d is None else f"{d[0]:+.1f} ± {d[1]:.1f}"
+
+
+def _num(value: float | None, fmt: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, fmt)
+
+
+def _paper(value) -> str:
+    return "-" if value is None else (f"{value:.1f}" if isinstance(value, (int, float)) else str(value))
+
+
+def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
+    paper = load_paper_numbers()["table1"]
+    spec = protocol["tables"]["table1"]
+    cells = table_cells(protocol, "table1", tasks)
+    pooled = pool(cells)
+    lines = ["## Table 1: normalized score and decision frequency", "", DATA_NOTE,
+             "Δ columns: paired differences over the shared evaluation episodes (same start states).", ""]
+    for task in tasks or spec["tasks"]:
+        rows = {m: pooled.get((task, m)) for m in spec["methods"]}
+        if not any(rows.values()):
+            lines += [f"### {task}: {NOT_RUN}", ""]
+            continue
+        seeds = sorted({c.seed for c in cells if c.task == task})
+        lines += [f"### {task} (training seeds {seeds})", "",
+                  "| method | ours: score ± se | episodes | Δ vs BC | Δ vs Diffuser | decisions/s | calls/decision "
+                  "| replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|"]
+        for m, p in rows.items():
+            episodes = str(p.mean_se()[2]) if p else "-"
+            lines.append(
+                f"| {NAMES.get(m, m)} | {_score(p)} | {episodes} | {_delta(p, rows.get('bc'))} | "
+                f"{_delta(p, rows.get('diffuser'))} | {_num(p and p.mean('decisions_per_s'), '.2f')} | "
+                f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
+                f"{_paper(paper.get(task, {}).get(m))} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _sweep(pooled: dict, task: str, prefix: str, values: list) -> list[tuple[float, Pooled]]:
+    return [(v, pooled[(task, f"{prefix}{v}")]) for v in values if (task, f"{prefix}{v}") in pooled]
+
+
+def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear") -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        draw(ax, task)
+        ax.set_title(task)
+        ax.set_xlabel(xlabel)
+        ax.set_xscale(xscale)
+        ax.set_ylabel("normalized score")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
+    spec = protocol["tables"]["fig3"]
+    tasks = tasks or spec["tasks"]
+    pooled = pool(table_cells(protocol, "fig3", tasks))
+    ns = spec["intervals"]
+    lines = ["## Fig. 3 / 4: score vs fixed replanning interval n", "", DATA_NOTE, "",
+             "| task | method | " + " | ".join(f"n = {n}" for n in ns) + " | automatic (TDP) |",
+             "|---|---|" + "---|" * (len(ns) + 1)]
+    for task in tasks:
+        auto = _score(pooled.get((task, "tdp")))
+        for method, label in (("diffuser@n=", "Diffuser"), ("dd@n=", "Decision Diffuser"), ("tdp_fixed@n=", "TDP, fixed n")):
+            cells = [_score(pooled.get((task, f"{method}{n}"))) for n in ns]
+            lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {auto} |")
+
+    def draw(ax, task):
+        for method, label in (("diffuser@n=", "Diffuser"), ("dd@n=", "DD"), ("tdp_fixed@n=", "TDP fixed n")):
+            points = _sweep(pooled, task, method, ns)
+            if points:
+                ax.errorbar([n for n, _ in points], [p.mean_se()[0] for _, p in points],
+                            yerr=[p.mean_se()[1] for _, p in points], marker="o", capsize=3, label=label)
+        if (task, "tdp") in pooled:
+            ax.axhline(pooled[(task, "tdp")].mean_se()[0], linestyle="--", color="k", label="TDP automatic")
+
+    if any(k[0] in tasks for k in pooled):
+        path = _figure(harness.RESULTS / "fig3.png", tasks, draw, "replanning interval n", "log")
+        lines += ["", f"![Fig. 3]({path.name})"]
+    return "\n".join(lines)
+
+
+def render_table2(protocol: dict, tasks: list[str] | None = None) -> str:
+    paper = load_paper_numbers()["table2"]
+    tasks = tasks or protocol["tables"]["table2"]["tasks"]
+    pooled = pool(table_cells(protocol, "table2", tasks))
+    lines = ["## Table 2: candidate selection", "", DATA_NOTE, "",
+             "| task | TDP_All | paper | TDP_Best | paper | TDP (top m) | paper | TDP_Best - TDP_All (paired) | TDP - TDP_Best (paired) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        a, b, t = (pooled.get((task, n)) for n in ("tdp_all", "tdp_best", "tdp"))
+        ref = paper.get(task, {})
+        lines.append(f"| {task} | {_score(a)} | {_paper(ref.get('tdp_all'))} | {_score(b)} | {_paper(ref.get('tdp_best'))} | "
+                     f"{_score(t)} | {_paper(ref.get('tdp'))} | {_delta(b, a)} | {_delta(t, b)} |")
+    return "\n".join(lines)
+
+
+def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
+    tasks = tasks or protocol["tables"]["fig5"]["tasks"]
+    cells = table_cells(protocol, "fig5", tasks)
+    pooled = pool(cells)
+    qs = protocol["calibration"]["quantiles"]
+    main = protocol["calibration"]["main_quantile"]
+
+    def name(criterion, q):
+        return "tdp" if criterion == "value" and q == main else f"tdp_{criterion}@q={q}"
+
+    lines = ["## Fig. 5: value vs state criterion", "", DATA_NOTE,
+             "Thresholds: the criterion's quantiles q on calibration rollouts (5 episodes, seeds apart from the "
+             "evaluation's, plans carried without replanning). Cells: score ± se (replanning ratio).", "",
+             "| task | criterion | " + " | ".join(f"q = {q}" for q in qs) + " |", "|---|---|" + "---|" * len(qs)]
+    for task in tasks:
+        for criterion in ("value", "state"):
+            row = []
+            for q in qs:
+                p = pooled.get((task, name(criterion, q)))
+                ratio = p and p.mean("replan_interval")
+                row.append(_score(p) + (f" ({1 / ratio:.3f})" if ratio else ""))
+            lines.append(f"| {task} | {criterion} | " + " | ".join(row) + " |")
+
+    def draw(ax, task):
+        for criterion in ("value", "state"):
+            points = [(pooled[(task, name(criterion, q))]) for q in qs if (task, name(criterion, q)) in pooled]
+            if points:
+                ax.errorbar([1 / p.mean("replan_interval") for p in points], [p.mean_se()[0] for p in points],
+                            yerr=[p.mean_se()[1] for p in points], marker="o", capsize=3, label=f"{criterion} criterion")
+
+    if any(k[0] in tasks for k in pooled):
+        path = _figure(harness.RESULTS / "fig5.png", tasks, draw, "replanning ratio (replans per step)", "log")
+        lines += ["", f"![Fig. 5]({path.name})"]
+    return "\n".join(lines)
+
+
+def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
+    paper = load_paper_numbers()["table4"]
+    spec = protocol["tables"]["table4"]
+    tasks = tasks or spec["tasks"]
+    pooled = pool(table_cells(protocol, "table4", tasks))
+    keep = spec["keep"]
+    sweeps = {"warm_start": ("warm_start@k=", spec["warm_start_levels"]),
+              "tree_warm_start": ("tree_warm_start@k=", spec["warm_start_levels"]),
+              "ddim": ("ddim@stride=", spec["ddim_strides"])}
+    lines = ["## Table 4: minimal runtime keeping >= 95 % of Diffuser's score", "", DATA_NOTE,
+             "Runtime: mean seconds per decision of the 5-env batch (1 thread). A dash: no sweep point keeps "
+             f"{keep:.0%} of Diffuser's mean score; 'not run': the sweep is incomplete.", "",
+             "| task | Diffuser score | WS | paper | TWS | paper | DDIM | paper | TDP | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
+    detail = ["", "Sweep points: score ± se, runtime (s).", "", "| task | method | point | score | runtime (s) |",
+              "|---|---|---|---|---|"]
+    for task in tasks:
+        diffuser = pooled.get((task, "diffuser"))
+        bar = diffuser.mean_se()[0] * keep if diffuser else None
+        cells = []
+        for method, (prefix, values) in sweeps.items():
+            points = _sweep(pooled, task, prefix, values)
+            for v, p in points:
+                detail.append(f"| {task} | {NAMES[method]} | {prefix.split('@')[1]}{v} | {_score(p)} | "
+                              f"{_num(p.mean('decision_latency_mean_s'), '.4f')} |")
+            cells.append(_minimal_runtime(points, bar, complete=len(points) == len(values)))
+        tdp = pooled.get((task, "tdp"))
+        cells.append(_minimal_runtime([(0, tdp)] if tdp else [], bar, complete=tdp is not None))
+        ref = paper.get(task, {})
+        refs = [ref.get(m) for m in ("warm_start", "tree_warm_start", "ddim", "tdp")]
+        lines.append(f"| {task} | {_score(diffuser)} | " + " | ".join(
+            f"{c} | {'-' if r is None else r}" for c, r in zip(cells, refs)) + " |")
+    return "\n".join(lines + detail)
+
+
+def _minimal_runtime(points: list[tuple[float, Pooled]], bar: float | None, complete: bool) -> str:
+    if bar is None:
+        return NOT_RUN
+    ok = [p.mean("decision_latency_mean_s") for _, p in points if p.mean_se()[0] >= bar]
+    if ok:
+        return f"{min(ok):.4f}"
+    return "-" if complete else NOT_RUN
+
+
+RENDERERS = {"table1": render_table1, "fig3": render_fig3, "table2": render_table2, "fig5": render_fig5,
+             "table4": render_table4}
+
+
+def render(protocol: dict, table: str, tasks: list[str] | None = None) -> Path:
+    """Write ``results/<table>.md`` (and its figure) from the finished cells; returns the path."""
+    text = RENDERERS[table](protocol, tasks) + "\n"
+    path = harness.RESULTS / f"{table}.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+

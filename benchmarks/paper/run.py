@@ -1,0 +1,64 @@
+"""The paper reproduction harness: one command per table or figure.
+
+    python benchmarks/paper/run.py table1 --tasks hopper_medium      # train what is missing, evaluate, render
+    python benchmarks/paper/run.py fig3 --seeds 0                    # Fig. 3 / 4 on the Hopper tasks
+    python benchmarks/paper/run.py all --render-only                 # re-render every table from the cells
+    python benchmarks/paper/run.py table1 --dry-run                  # list the missing cells and their commands
+
+Tables: table1 (Table 1 / 3: scores and decisions/s), fig3 (Fig. 3 / 4: fixed replanning
+intervals), table2 (candidate selection), fig5 (value vs state criterion), table4 (WS / TWS /
+DDIM step sweeps). The protocol (steps, seeds, episodes, calibration) is
+``benchmarks/paper/protocol.yaml``. Each finished cell is written to
+``benchmarks/paper/results/cells/`` at once (a killed run resumes at the first missing cell);
+the tables go to ``benchmarks/paper/results/<table>.md`` with the figures beside them. Two
+processes may run side by side (e.g. one per task, one thread each): a cell or model another
+process is computing is skipped and left to it.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from harness import TABLES, Runner, load_protocol, table_cells  # noqa: E402
+from render import render  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("table", choices=[*TABLES, "all"])
+    parser.add_argument("--tasks", nargs="+", help="only these tasks (default: the table's own)")
+    parser.add_argument("--seeds", nargs="+", type=int, help="only these training seeds (default: the protocol's)")
+    parser.add_argument("--render-only", action="store_true", help="render the tables from the finished cells")
+    parser.add_argument("--dry-run", action="store_true", help="print the missing cells' commands, run nothing")
+    parser.add_argument("--protocol", type=Path, help="another protocol file (default: benchmarks/paper/protocol.yaml)")
+    args = parser.parse_args(argv)
+    protocol = load_protocol(args.protocol) if args.protocol else load_protocol()
+    tables = list(TABLES) if args.table == "all" else [args.table]
+    for name in args.tasks or []:
+        if not any(name in protocol["tables"][t]["tasks"] for t in tables):
+            parser.error(f"task {name!r} is in none of {tables}' task lists")
+    skipped = 0
+    for table in tables:
+        tasks = [t for t in args.tasks if t in protocol["tables"][table]["tasks"]] if args.tasks else None
+        if tasks == []:
+            continue
+        if not args.render_only:
+            cells = table_cells(protocol, table, tasks, args.seeds)
+            runner = Runner(protocol, dry_run=args.dry_run)
+            missing = [c for c in cells if not c.path.exists()]
+            print(f"[paper] {table}: {len(cells) - len(missing)} of {len(cells)} cells done")
+            done, busy = runner.run(missing)
+            skipped += busy
+            if args.dry_run:
+                for command in runner.commands:
+                    print("  " + " ".join(command[1:]))
+                continue
+        print(f"[paper] {table}: {render(protocol, table)}")
+    return 1 if skipped else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""The paper reproduction harness (benchmarks/paper): cells, resume, calibration, rendering."""
+import copy
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks" / "paper"))
+
+import harness  # noqa: E402
+import render  # noqa: E402
+
+PLANNER_TINY = (
+    "profile.horizon=8", "profile.num_steps=8", "profile.dim=8", "profile.dim_mults=[1,2]",
+    "profile.value_hidden=16", "profile.num_candidates=4", "profile.top_m=2", "train.batch_size=4",
+    "train.log_every=2", "train.checkpoint_every=3", "train.ema_start=2", "train.ema_every=1",
+    "logger.backend=csv", "evaluate.max_steps=12",
+)
+BASELINE_TINY = ("algo.hidden_sizes=[8,8]", "train.batch_size=8", "train.steps=6", "logger.backend=csv",
+                 "evaluate.max_steps=12")
+
+
+@pytest.fixture()
+def protocol(tmp_path, monkeypatch):
+    monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(harness, "RUNS", tmp_path / "runs")
+    p = copy.deepcopy(harness.load_protocol())
+    p["train"]["planner_steps"] = 4
+    p["evaluate"].update(episodes=2, num_envs=2)
+    p["calibration"]["episodes"] = 2
+    p["tables"]["table1"].update(tasks=["hopper_medium"], methods=["data", "bc", "tdp"])
+    p["seeds"] = {"default": [0]}
+    return p
+
+
+def test_table_cells_cover_the_protocol(protocol):
+    cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])}
+    assert len(cells) == 1 + 3 * 6  # the automatic TDP and three methods at six intervals
+    assert cells["diffuser@n=8"].planner == "diffuser_interval"
+    assert "planners.diffuser_interval.replan_interval=8" in cells["diffuser@n=8"].overrides
+    assert cells["tdp_fixed@n=4"].calibrated is None and cells["tdp"].calibrated == "value"
+    fig5 = [c.name for c in harness.table_cells(harness.load_protocol(), "fig5", ["hopper_medium"])]
+    assert "tdp" in fig5 and "tdp_value@q=0.95" not in fig5 and len(fig5) == 10  # the main quantile is Table 1's TDP
+    table1 = harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"])
+    assert {c.seed for c in table1} == {0, 1}  # two training seeds on the Hopper rows
+    assert {c.seed for c in harness.table_cells(harness.load_protocol(), "table2", ["hopper_medium"])} == {0}
+
+
+def test_a_table_runs_resumes_and_renders(protocol, hopper_data):
+    runner = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
+    cells = harness.table_cells(protocol, "table1")
+    assert runner.run(cells) == (3, 0)
+    calibration = harness.read_cell(harness.calibration_cell("hopper_medium", 0, "cpu", "value"))
+    tdp = harness.read_cell(cells[-1])
+    threshold = calibration["result"]["criterion_quantiles"]["q95"]
+    assert f"planners.tdp.threshold={threshold}" in tdp["commands"][-1]  # the calibrated threshold, not the task's
+    assert "seed=100000" in calibration["commands"][-1] and "seed=0" in tdp["commands"][-1]
+    assert tdp["result"]["episodes"] == 2 and tdp["result"]["checkpoint_step"] == 4 and tdp["commit"]
+    assert harness.read_cell(cells[0])["result"]["episodes"] >= 1  # the dataset's own episodes
+    # a second run finds every cell done and runs nothing
+    again = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
+    assert again.run(cells) == (0, 0) and again.commands == []
+    text = render.render_table1(protocol)
+    row = next(line for line in text.splitlines() if line.startswith("| TDP |"))
+    assert f"{tdp['result']['score_mean']:.1f} ± " in row and row.rstrip().endswith("| 74.0 |")  # the paper's beside ours
+
+
+def test_a_killed_cell_leaves_no_result_and_a_stale_lock_is_taken_over(protocol, hopper_data):
+    cell = harness.table_cells(protocol, "table1")[0]  # the dataset row: no subprocess
+    lock = cell.path.with_name(cell.path.name + ".lock")
+    lock.parent.mkdir(parents=True)
+    lock.write_text("999999999")  # a process that no longer exists
+    assert harness.Runner(protocol).run([cell]) == (1, 0)
+    assert not lock.exists() and json.loads(cell.path.read_text())["result"]["episodes"] >= 1
+
+
+def test_a_cell_another_live_process_holds_is_skipped(protocol):
+    import os
+
+    cell = harness.table_cells(protocol, "table1")[0]
+    lock = cell.path.with_name(cell.path.name + ".lock")
+    lock.parent.mkdir(parents=True)
+    lock.write_text(str(os.getppid()))
+    assert harness.Runner(protocol).run([cell]) == (0, 1)
+    assert not cell.path.exists() and lock.exists()
+
+
+def test_paired_differences_pool_seeds_on_shared_episodes():
+    a, b = harness.Pooled(), harness.Pooled()
+    for seed, (ra, rb) in enumerate([([10, 20, 30], [8, 20, 25]), ([5, 5], [1, 3])]):
+        a.add(seed, {"returns": ra})
+        b.add(seed, {"returns": rb})
+    mean, se = harness.paired(a, b)
+    assert mean == pytest.approx((2 + 0 + 5 + 4 + 2) / 5)
+    assert a.mean_se()[2] == 5
+
+
+def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
+    def pooled(score, latency):
+        p = harness.Pooled()
+        p.add(0, {"returns": [score, score], "decision_latency_mean_s": latency})
+        return p
+
+    points = [(2, pooled(90, 0.1)), (5, pooled(96, 0.2)), (10, pooled(99, 0.4))]
+    assert render._minimal_runtime(points, 95.0, complete=True) == "0.2000"
+    assert render._minimal_runtime(points[:1], 95.0, complete=True) == "-"
+    assert render._minimal_runtime(points[:1], 95.0, complete=False) == "not run"

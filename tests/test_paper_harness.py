@@ -48,7 +48,7 @@ def test_table_cells_cover_the_protocol(protocol):
     assert {c.seed for c in harness.table_cells(harness.load_protocol(), "table2", ["hopper_medium"])} == {0}
 
 
-def test_a_table_runs_resumes_and_renders(protocol, hopper_data):
+def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     runner = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     cells = harness.table_cells(protocol, "table1")
     assert runner.run(cells) == (3, 0)
@@ -65,6 +65,38 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data):
     text = render.render_table1(protocol)
     row = next(line for line in text.splitlines() if line.startswith("| TDP |"))
     assert f"{tdp['result']['score_mean']:.1f} ± " in row and row.rstrip().endswith("| 74.0 |")  # the paper's beside ours
+    _check_zoo_export(protocol, tmp_path / "zoo", tdp)
+
+
+def _check_zoo_export(protocol, zoo_dir, tdp):
+    """The model behind the cells goes to the zoo slimmed, verified, and acting as the original."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_tdp.loading import load_planner
+    from torchrl_tdp.zoo import check_zoo, read_manifest, zoo_checkpoint
+
+    assert harness.update_zoo(protocol, zoo_dir) == ["hopper_medium-cpu-s0"]
+    entry = read_manifest(zoo_dir)["models"]["hopper_medium-cpu-s0"]
+    assert entry["scores"]["tdp"]["score_mean"] == round(tdp["result"]["score_mean"], 2)
+    assert entry["steps"] == 4 and entry["dataset_id"] == "minari:tdp/hopper/medium-v0" and entry["seed"] == 0
+    original = harness.RUNS / "hopper_medium-cpu-s0" / "checkpoint.pt"
+    slim = zoo_checkpoint("hopper_medium-cpu-s0", zoo_dir)
+    assert check_zoo(zoo_dir) == [] and slim.stat().st_size < original.stat().st_size / 2
+    actions = []
+    for path in (original, slim):
+        planner = load_planner(path, "tdp")
+        td = TensorDict({"observation": torch.ones(1, 11), "is_init": torch.ones(1, 1, dtype=torch.bool),
+                         "previous_reward": torch.zeros(1, 1)}, [1])
+        torch.manual_seed(0)
+        actions.append(planner(td)["action"])
+    torch.testing.assert_close(actions[0], actions[1])  # the zoo keeps the EMA weights the original acts with
+    data = bytearray(slim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    slim.write_bytes(bytes(data))
+    assert any("sha256" in problem for problem in check_zoo(zoo_dir))
+    with pytest.raises(ValueError, match="sha256"):
+        zoo_checkpoint("hopper_medium-cpu-s0", zoo_dir)
 
 
 def test_a_killed_cell_leaves_no_result_and_a_stale_lock_is_taken_over(protocol, hopper_data):

@@ -287,7 +287,8 @@ class Runner:
             f"evaluate.episodes={ev['episodes']}", f"evaluate.num_envs={ev['num_envs']}", *self.baseline_overrides])
         return self._read_eval(run_dir / "eval" / "results.json", cell.algo), [command]
 
-    def model_dir(self, cell: Cell) -> Path:
+    @staticmethod
+    def model_dir(cell: Cell) -> Path:
         return RUNS / f"{cell.task}-{cell.profile}-s{cell.seed}"
 
     def _ensure_model(self, cell: Cell, common: list[str]) -> list[str]:
@@ -430,3 +431,29 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
         if payload is not None:
             out.setdefault((cell.task, cell.name), Pooled()).add(cell.seed, payload["result"])
     return out
+
+
+def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
+    """Add every model that produced a finished planner cell to the zoo, with the scores of its
+    cells; returns the names added or refreshed."""
+    from torchrl_tdp.zoo import ZOO, add_to_zoo
+
+    scores: dict[Path, dict[str, dict]] = {}
+    for table in TABLES:
+        for cell in table_cells(protocol, table):
+            payload = read_cell(cell)
+            if payload is None or cell.profile is None or cell.calibrate is not None:
+                continue
+            r = payload["result"]
+            scores.setdefault(Runner.model_dir(cell), {})[cell.name] = {
+                "score_mean": round(r.get("score_mean", r["return_mean"]), 2),
+                "score_se": round(r.get("score_se", r["return_se"]), 2), "episodes": r["episodes"],
+                "checkpoint_step": r["checkpoint_step"]}
+    added = []
+    for run_dir, cell_scores in sorted(scores.items()):
+        steps = {s["checkpoint_step"] for s in cell_scores.values()}
+        if len(steps) != 1:
+            raise ValueError(f"the cells of {run_dir.name} were evaluated at different steps {sorted(steps)}")
+        add_to_zoo(run_dir / "checkpoint.pt", run_dir.name, {"scores": cell_scores}, zoo_dir or ZOO)
+        added.append(run_dir.name)
+    return added

@@ -3,7 +3,9 @@
     python benchmarks/paper/run.py table1 --tasks hopper_medium      # train what is missing, evaluate, render
     python benchmarks/paper/run.py fig3 --seeds 0                    # Fig. 3 / 4 on the Hopper tasks
     python benchmarks/paper/run.py all --render-only                 # re-render every table from the cells
+    python benchmarks/paper/run.py zoo                               # commit-ready zoo/ of the models behind the cells
     python benchmarks/paper/run.py table1 --dry-run                  # list the missing cells and their commands
+    python benchmarks/paper/run.py table1 --methods bc iql tdp       # only some methods' cells
 
 Tables: table1 (Table 1 / 3: scores and decisions/s), fig3 (Fig. 3 / 4: fixed replanning
 intervals), table2 (candidate selection), fig5 (value vs state criterion), table4 (WS / TWS /
@@ -22,20 +24,26 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import TABLES, Runner, load_protocol, table_cells  # noqa: E402
+from harness import TABLES, Runner, load_protocol, table_cells, update_zoo  # noqa: E402
 from render import render  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("table", choices=[*TABLES, "all"])
+    parser.add_argument("table", choices=[*TABLES, "all", "zoo"],
+                        help="a table or figure, all of them, or zoo: add the models behind finished cells to zoo/")
     parser.add_argument("--tasks", nargs="+", help="only these tasks (default: the table's own)")
     parser.add_argument("--seeds", nargs="+", type=int, help="only these training seeds (default: the protocol's)")
+    parser.add_argument("--methods", nargs="+", help="only the cells of these methods (a sweep's cells: its name "
+                        "before '@', e.g. diffuser, tdp_fixed, warm_start)")
     parser.add_argument("--render-only", action="store_true", help="render the tables from the finished cells")
     parser.add_argument("--dry-run", action="store_true", help="print the missing cells' commands, run nothing")
     parser.add_argument("--protocol", type=Path, help="another protocol file (default: benchmarks/paper/protocol.yaml)")
     args = parser.parse_args(argv)
     protocol = load_protocol(args.protocol) if args.protocol else load_protocol()
+    if args.table == "zoo":
+        print(f"[paper] zoo: {', '.join(update_zoo(protocol)) or 'no finished planner cells'}")
+        return 0
     tables = list(TABLES) if args.table == "all" else [args.table]
     for name in args.tasks or []:
         if not any(name in protocol["tables"][t]["tasks"] for t in tables):
@@ -47,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         if not args.render_only:
             cells = table_cells(protocol, table, tasks, args.seeds)
+            if args.methods:
+                cells = [c for c in cells if c.name.split("@")[0] in args.methods]
             runner = Runner(protocol, dry_run=args.dry_run)
             missing = [c for c in cells if not c.path.exists()]
             print(f"[paper] {table}: {len(cells) - len(missing)} of {len(cells)} cells done")

@@ -1,0 +1,102 @@
+"""The model zoo: trained planner checkpoints, slimmed for inference, with a manifest.
+
+``zoo/manifest.json`` (at the repository root) lists each model: file, bytes, sha256, task,
+profile, training seed and steps, dataset id and fingerprint, and the scores it produced.
+
+    path = zoo_checkpoint("hopper_medium-cpu-s0")          # verified against the manifest
+    planner = torchrl_tdp.load_planner(path, "tdp")
+    # or: python sota-implementations/tdp/evaluate.py task=hopper_medium evaluate.checkpoint=<path>
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint
+
+ZOO = Path(__file__).resolve().parents[1] / "zoo"
+MANIFEST = "manifest.json"
+TRAINING_ONLY = ("ema", "ema_state", "optimizer", "rng_state", "rng_states", "cuda_rng_state", "logger")
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def slim_bundle(bundle: dict[str, Any]) -> dict[str, Any]:
+    """An inference checkpoint: the EMA weights as ``models``, no optimizer or RNG state."""
+    slim = {k: v for k, v in bundle.items() if k not in TRAINING_ONLY and k not in ("format", "versions", "sha256")}
+    if bundle.get("ema") is not None:
+        slim["models"] = bundle["ema"]
+    return slim
+
+
+def read_manifest(zoo_dir: Path = ZOO) -> dict[str, Any]:
+    path = Path(zoo_dir) / MANIFEST
+    return json.loads(path.read_text()) if path.exists() else {"models": {}}
+
+
+def _write_manifest(zoo_dir: Path, manifest: dict) -> None:
+    path = Path(zoo_dir) / MANIFEST
+    tmp = path.with_name(f".{MANIFEST}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir: Path = ZOO) -> dict[str, Any]:
+    """Slim ``checkpoint`` into ``<zoo_dir>/<name>.pt`` and record it (with ``info``, e.g. the
+    task and the scores it produced) in the manifest; returns the entry."""
+    zoo_dir = Path(zoo_dir)
+    zoo_dir.mkdir(parents=True, exist_ok=True)
+    bundle = load_checkpoint(checkpoint)
+    path = save_checkpoint(zoo_dir / f"{name}.pt", slim_bundle(bundle))
+    entry = {
+        "file": path.name, "bytes": path.stat().st_size, "sha256": file_sha256(path), "steps": bundle["step"],
+        "seed": bundle["config"].get("seed"), "profile": bundle["config"]["profile"]["name"],
+        "task": bundle["config"]["task"]["name"], "dataset_id": bundle.get("dataset_id"),
+        "dataset_fingerprint": bundle.get("dataset_fingerprint"), **info,
+    }
+    manifest = read_manifest(zoo_dir)
+    manifest["models"][name] = entry
+    _write_manifest(zoo_dir, manifest)
+    return entry
+
+
+def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
+    """Every way the zoo's files disagree with its manifest (empty when they agree)."""
+    zoo_dir = Path(zoo_dir)
+    manifest = read_manifest(zoo_dir)
+    problems = []
+    listed = set()
+    for name, entry in manifest["models"].items():
+        path = zoo_dir / entry["file"]
+        listed.add(entry["file"])
+        if not path.is_file():
+            problems.append(f"{name}: {entry['file']} is missing")
+        elif path.stat().st_size != entry["bytes"]:
+            problems.append(f"{name}: {entry['file']} has {path.stat().st_size} bytes, the manifest says {entry['bytes']}")
+        elif file_sha256(path) != entry["sha256"]:
+            problems.append(f"{name}: {entry['file']} does not match its sha256")
+    for path in sorted(zoo_dir.glob("*.pt")):
+        if path.name not in listed:
+            problems.append(f"{path.name} is in the zoo but not in its manifest")
+    return problems
+
+
+def zoo_checkpoint(name: str, zoo_dir: Path = ZOO) -> Path:
+    """The path of zoo model ``name``, after checking it against its manifest entry."""
+    manifest = read_manifest(zoo_dir)
+    if name not in manifest["models"]:
+        raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(manifest['models'])}")
+    entry = manifest["models"][name]
+    path = Path(zoo_dir) / entry["file"]
+    if not path.is_file() or file_sha256(path) != entry["sha256"]:
+        raise ValueError(f"zoo model {name} ({path}) is missing or does not match the manifest's sha256")
+    return path

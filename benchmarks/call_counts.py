@@ -28,7 +28,7 @@ def main(argv=None) -> dict:
     counts = {}
     for ckpt in args.checkpoints:
         planner = torchrl_tdp.load_planner(ckpt, "tdp", replan="interval", interval=args.interval)
-        env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner)
+        env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner, observation_keys=planner.observation_keys)
         env.set_seed(0)
         td = env.rollout(args.steps, planner, break_when_any_done=False)
         env.close()

@@ -67,7 +67,7 @@ def test_bc_loss_decreases_on_the_data(hopper_data):
     data = load_offline_data(cfg.dataset.spec)
     loc, scale = utils.observation_stats(data)
     buffer = utils.make_replay_buffer(data, 64, loc, scale, 1.0)
-    env = utils.make_eval_env(data.eval_env_spec, 1, loc, scale)
+    env = utils.make_eval_env(data, 1, loc, scale)
     models = utils.make_models(cfg, data.obs_dim, env.action_spec_unbatched)
     loss, target = utils.make_loss(cfg, models, env.action_spec_unbatched)
     optimizer = utils.make_optimizers(cfg, loss)["actor"]

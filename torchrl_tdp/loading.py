@@ -1,7 +1,7 @@
 """Load a trained checkpoint into ready-to-act planners, outside the recipes.
 
     planner = torchrl_tdp.load_planner("runs/pointmaze_umaze-cpu/checkpoint.pt", "tdp", num_candidates=32)
-    env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner)
+    env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner, observation_keys=planner.observation_keys)
 """
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from torchrl.data import TensorSpec
 
 from torchrl_tdp.checkpoint import load_checkpoint
 from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.factory import make_models, make_planner
 from torchrl_tdp.planners import DiffusionPlannerBase
 
@@ -53,7 +54,8 @@ def load_planner(
     ``ddim``, ``warm_start``, ...), updated by ``overrides``.
 
     The planner is checked against the layouts the model was trained on, and carries
-    ``eval_env_spec`` (the env its dataset came from), ``dataset_id`` and ``ref_scores``.
+    ``eval_env_spec`` (the env its dataset came from), ``observation_keys`` (the dictionary
+    observation entries it concatenates), ``dataset_id`` and ``ref_scores``.
     Pass ``action_spec`` to clip actions to the env's bounds.
     """
     bundle, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
@@ -66,6 +68,7 @@ def load_planner(
     actor = make_planner(cfg, models, bundle["model_config"], obs_norm, act_norm, action_spec,
                          loss_cfg=bundle["config"]["loss"], **overrides)
     actor.eval_env_spec = bundle.get("eval_env_spec")
+    actor.observation_keys = tuple(bundle.get("observation_keys") or DEFAULT_OBSERVATION_KEYS)
     actor.dataset_id = bundle.get("dataset_id")
     actor.ref_scores = tuple(bundle["ref_scores"]) if bundle.get("ref_scores") else None
     return actor

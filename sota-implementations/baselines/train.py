@@ -72,7 +72,7 @@ def _train(cfg: DictConfig) -> dict:
     buffer = make_replay_buffer(data, cfg.train.batch_size, obs_loc, obs_scale, rew_scale)
     print(f"[baselines] {cfg.algo.name} on {data.dataset_id}: {data.transitions.numel()} transitions, "
           f"reward scale {rew_scale:.4g}")
-    probe = make_eval_env(data.eval_env_spec, 1, obs_loc, obs_scale)
+    probe = make_eval_env(data, 1, obs_loc, obs_scale)
     action_spec = probe.action_spec_unbatched
     check_dimensions({"obs_dim": data.obs_dim, "action_dim": data.action_dim},
                      probe.observation_spec["observation"].shape[-1], action_spec.shape[-1], "the evaluation env")
@@ -170,7 +170,7 @@ def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device) -> dict:
     """The actor's deterministic action on the dataset's env (the planners' evaluation seeds)."""
     max_steps = cfg.evaluate.max_steps or (data.eval_env_spec or {}).get("max_episode_steps") or 1000
     num_envs = min(cfg.evaluate.num_envs, cfg.evaluate.episodes)
-    env = make_eval_env(data.eval_env_spec, num_envs, obs_loc, obs_scale, max_steps=max_steps)
+    env = make_eval_env(data, num_envs, obs_loc, obs_scale, max_steps=max_steps)
     ref = (data.ref_min_score, data.ref_max_score) if data.ref_min_score is not None else None
     actor.eval()
     with set_exploration_type(ExplorationType.DETERMINISTIC):

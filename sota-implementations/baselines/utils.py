@@ -96,15 +96,15 @@ def make_replay_buffer(data: OfflineData, batch_size: int, obs_loc: torch.Tensor
     return buffer
 
 
-def make_eval_env(spec: dict | None, num_envs: int, obs_loc: torch.Tensor | None, obs_scale: torch.Tensor | None,
+def make_eval_env(data: OfflineData, num_envs: int, obs_loc: torch.Tensor | None, obs_scale: torch.Tensor | None,
                   max_steps: int | None = None) -> EnvBase:
     """The dataset's evaluation env, batched, with the training data's observation standardization."""
-    if not spec:
-        raise ValueError("the dataset records no evaluation environment (no env spec): cannot evaluate")
-    env_id, kwargs = env_from_spec(spec)
+    if not data.eval_env_spec:
+        raise ValueError(f"dataset {data.dataset_id} records no evaluation environment (no env spec): cannot evaluate")
+    env_id, kwargs = env_from_spec(data.eval_env_spec)
     if max_steps:
         kwargs["max_episode_steps"] = max_steps
-    env = make_env(env_id, kwargs, num_envs=num_envs)
+    env = make_env(env_id, kwargs, num_envs=num_envs, observation_keys=data.observation_keys)
     if obs_loc is not None:
         env = env.append_transform(ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation"],
                                                    standard_normal=True))

@@ -178,6 +178,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
             "dataset_fingerprint": fingerprint,
             "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
             "eval_env_spec": data.eval_env_spec,
+            "observation_keys": list(data.observation_keys),
             "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
         })
 

@@ -15,7 +15,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
-from torchrl_tdp.data.offline import OfflineData
+from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS, OfflineData
 from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
@@ -193,7 +193,8 @@ def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int 
     env_id, kwargs = env_from_spec(spec)
     if max_steps:
         kwargs["max_episode_steps"] = max_steps
-    env = make_env(env_id, kwargs, num_envs=num_envs, primer_from=primer_from)
+    env = make_env(env_id, kwargs, num_envs=num_envs, primer_from=primer_from,
+                   observation_keys=tuple(bundle.get("observation_keys") or DEFAULT_OBSERVATION_KEYS))
     check_dimensions(bundle, env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], f"env {env_id}")
     return env
 

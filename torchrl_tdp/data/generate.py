@@ -3,8 +3,10 @@
 Names: ``pointmaze-umaze``, ``pointmaze-medium``, ``pointmaze-large`` (``--reward sparse`` for
 sparse rewards), written as ``tdp/pointmaze/<maze>-<reward>-v0``; and ``<env>-<kind>`` for
 ``env`` in hopper, walker2d, halfcheetah and ``kind`` in random, medium, medium-replay, expert,
-medium-expert (from the committed behaviour policies), written as ``tdp/<env>/<kind>-v0``.
-Datasets go under ``$MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``) with a dataset
+medium-expert (from the committed behaviour policies), written as ``tdp/<env>/<kind>-v0``; and
+``kitchen-mixed``, ``kitchen-partial``: random-action FrankaKitchen episodes in the format of
+Minari's ``D4RL/kitchen/<kind>-v2`` (for testing the kitchen path: the real data are human
+demonstrations), written as ``tdp/kitchen/<kind>-random-v0``. Datasets go under ``$MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``) with a dataset
 card (``card.json``) beside the data.
 """
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from torchrl_tdp.data import locomotion, pointmaze
+from torchrl_tdp.data.kitchen import KITCHEN_TASKS, generate_kitchen
 from torchrl_tdp.data.offline import staged_dataset
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
@@ -122,11 +125,14 @@ def main(argv: list[str] | None = None) -> dict:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     names = [f"pointmaze-{m}" for m in pointmaze.MAZES]
     names += [f"{env}-{kind}" for env in locomotion.ENVS for kind in locomotion.KINDS]
+    names += [f"kitchen-{kind}" for kind in KITCHEN_TASKS]
     parser.add_argument("name", choices=names)
     parser.add_argument("--reward", choices=["dense", "sparse"], default="dense")
     parser.add_argument("--steps", type=int, default=None,
-                        help="total environment steps (default: 1M for mazes, 200k for locomotion)")
-    parser.add_argument("--episode-steps", type=int, default=1000)
+                        help="total environment steps (default: 1M for mazes, 200k for locomotion, 4 episodes "
+                             "for kitchen)")
+    parser.add_argument("--episode-steps", type=int, default=None,
+                        help="steps per episode (default: 1000 for mazes, 280 for kitchen)")
     parser.add_argument("--action-noise", type=float, default=0.1)
     parser.add_argument("--max-dwell", type=int, default=0,
                         help="mazes: stay 0..N steps (uniform) on each reached goal before the next (default 0: leave at once)")
@@ -137,18 +143,23 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1 (omit it for the default), got {args.steps}")
+    family, kind = args.name.split("-", 1)
+    if args.episode_steps is None:
+        args.episode_steps = 280 if family == "kitchen" else 1000
     if args.episode_steps < 1:
         parser.error(f"--episode-steps must be >= 1, got {args.episode_steps}")
     if args.max_dwell < 0:
         parser.error(f"--max-dwell must be >= 0, got {args.max_dwell}")
     if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
         parser.error(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
-    family, kind = args.name.split("-", 1)
     if family == "pointmaze":
         card = generate_pointmaze(
             kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite,
             max_dwell=args.max_dwell,
         )
+    elif family == "kitchen":
+        episodes = 4 if args.steps is None else max(1, math.ceil(args.steps / args.episode_steps))
+        card = generate_kitchen(kind, episodes, args.episode_steps, args.seed, args.dataset_id, args.overwrite)
     else:
         steps = 200_000 if args.steps is None else args.steps
         card = locomotion.generate_locomotion(family, kind, steps, args.seed, args.dataset_id, args.overwrite)

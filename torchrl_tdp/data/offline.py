@@ -3,7 +3,9 @@
 Specs: ``minari:<dataset id>`` (local, or remote through minari's own download) and
 ``d4rl:<name>`` (through :class:`torchrl.data.datasets.D4RLExperienceReplay`). Dictionary
 observations (goal-conditioned mazes) are flattened in ``observation_keys`` order, so the goal
-becomes part of the observation the planner conditions on.
+becomes part of the observation the planner conditions on; keys whose values are themselves
+dictionaries (FrankaKitchen's per-task goals, fixed for a dataset) are left out. The keys used
+are recorded (``OfflineData.observation_keys``) so the evaluation env concatenates the same.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ class OfflineData:
     ref_max_score: float | None = None
     eval_env_spec: dict | None = None
     metadata: dict = field(default_factory=dict)
+    observation_keys: tuple[str, ...] = ("observation",)
 
     @property
     def obs_dim(self) -> int:
@@ -131,11 +134,20 @@ def load_offline_data(spec: str, *, download: bool = False, observation_keys=DEF
     return load_d4rl(name)
 
 
+def flattened_keys(observations, keys=DEFAULT_OBSERVATION_KEYS) -> tuple[str, ...]:
+    """The keys of ``keys`` that a dictionary observation has with array values, in order
+    (``("observation",)`` for a plain array observation)."""
+    if not isinstance(observations, dict):
+        return ("observation",)
+    present = tuple(k for k in keys if k in observations and not isinstance(observations[k], dict))
+    if not present:
+        raise KeyError(f"none of the observation keys {keys} are array entries of the dataset's {sorted(observations)}")
+    return present
+
+
 def _flatten_observations(observations, keys) -> np.ndarray:
     if isinstance(observations, dict):
-        present = [k for k in keys if k in observations]
-        if not present:
-            raise KeyError(f"none of the observation keys {keys} are in the dataset's {sorted(observations)}")
+        present = flattened_keys(observations, keys)
         return np.concatenate([np.asarray(observations[k]).reshape(len(observations[k]), -1) for k in present], -1)
     return np.asarray(observations).reshape(len(observations), -1)
 
@@ -198,11 +210,16 @@ def load_minari(dataset_id: str, *, download: bool = False, observation_keys=DEF
     dataset = minari.load_dataset(dataset_id)
     metadata = dataset.storage.metadata
     eval_spec = metadata.get("eval_env_spec") or metadata.get("env_spec")
+    first = next(iter(dataset.iterate_episodes()), None)
+    refs = (metadata.get("ref_min_score"), metadata.get("ref_max_score"))
+    if refs[0] is None and dataset_id.startswith("D4RL/"):  # Minari's D4RL ports: D4RL's references
+        refs = d4rl_ref_scores(dataset_id.split("/")[1]) or refs
     return OfflineData(
+        observation_keys=flattened_keys(first.observations, observation_keys) if first is not None else ("observation",),
         transitions=episodes_to_ted(dataset.iterate_episodes(), observation_keys),
         dataset_id=f"minari:{dataset_id}",
-        ref_min_score=metadata.get("ref_min_score"),
-        ref_max_score=metadata.get("ref_max_score"),
+        ref_min_score=refs[0],
+        ref_max_score=refs[1],
         eval_env_spec=json.loads(eval_spec) if isinstance(eval_spec, str) else eval_spec,
         metadata={k: v for k, v in metadata.items() if isinstance(v, (str, int, float))},
     )

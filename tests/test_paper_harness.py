@@ -51,7 +51,7 @@ def test_table_cells_cover_the_protocol(protocol):
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     runner = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     cells = harness.table_cells(protocol, "table1")
-    assert runner.run(cells) == (3, 0)
+    assert runner.run(cells) == (3, 0, 0)
     calibration = harness.read_cell(harness.calibration_cell("hopper_medium", 0, "cpu", "value"))
     tdp = harness.read_cell(cells[-1])
     threshold = calibration["result"]["criterion_quantiles"]["q95"]
@@ -61,7 +61,7 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     assert harness.read_cell(cells[0])["result"]["episodes"] >= 1  # the dataset's own episodes
     # a second run finds every cell done and runs nothing
     again = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
-    assert again.run(cells) == (0, 0) and again.commands == []
+    assert again.run(cells) == (0, 0, 0) and again.commands == []
     text = render.render_table1(protocol)
     row = next(line for line in text.splitlines() if line.startswith("| TDP |"))
     assert f"{tdp['result']['score_mean']:.1f} ± " in row and row.rstrip().endswith("| 74.0 |")  # the paper's beside ours
@@ -104,7 +104,7 @@ def test_a_killed_cell_leaves_no_result_and_a_stale_lock_is_taken_over(protocol,
     lock = cell.path.with_name(cell.path.name + ".lock")
     lock.parent.mkdir(parents=True)
     lock.write_text("999999999")  # a process that no longer exists
-    assert harness.Runner(protocol).run([cell]) == (1, 0)
+    assert harness.Runner(protocol).run([cell]) == (1, 0, 0)
     assert not lock.exists() and json.loads(cell.path.read_text())["result"]["episodes"] >= 1
 
 
@@ -115,7 +115,7 @@ def test_a_cell_another_live_process_holds_is_skipped(protocol):
     lock = cell.path.with_name(cell.path.name + ".lock")
     lock.parent.mkdir(parents=True)
     lock.write_text(str(os.getppid()))
-    assert harness.Runner(protocol).run([cell]) == (0, 1)
+    assert harness.Runner(protocol).run([cell]) == (0, 1, 0)
     assert not cell.path.exists() and lock.exists()
 
 
@@ -139,3 +139,11 @@ def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
     assert render._minimal_runtime(points, 95.0, complete=True) == "0.2000"
     assert render._minimal_runtime(points[:1], 95.0, complete=True) == "-"
     assert render._minimal_runtime(points[:1], 95.0, complete=False) == "not run"
+
+
+def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):
+    bad = harness.method_cell(protocol, "hopper_medium", 0, "iql")
+    data = harness.table_cells(protocol, "table1")[0]
+    runner = harness.Runner(protocol, baseline_overrides=("algo.expectile=5",))  # refused by the recipe
+    assert runner.run([bad, data]) == (1, 0, 1)
+    assert not bad.path.exists() and data.path.exists()

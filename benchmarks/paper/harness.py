@@ -218,9 +218,12 @@ class Runner:
         self.baseline_overrides = tuple(baseline_overrides)
         self.commands: list[list[str]] = []
 
-    def run(self, cells: list[Cell]) -> tuple[int, int]:
-        """Compute the missing ``cells`` (dependencies first); returns (computed, skipped)."""
-        computed = skipped = 0
+    def run(self, cells: list[Cell]) -> tuple[int, int, int]:
+        """Compute the missing ``cells`` (dependencies first); returns (computed, skipped, failed).
+
+        A cell another process holds is skipped; a cell whose command fails is reported and
+        the run goes on with the next one (nothing is written for it, so a rerun retries it)."""
+        computed = skipped = failed = 0
         for cell in cells:
             if cell.path.exists():
                 continue
@@ -235,7 +238,10 @@ class Runner:
             except _Busy as busy:
                 print(f"[paper] {cell.id}: waits on {busy} (another process is computing it)")
                 skipped += 1
-        return computed, skipped
+            except subprocess.CalledProcessError as err:
+                print(f"[paper] {cell.id}: FAILED (exit {err.returncode}): {shlex.join(err.cmd[1:])}")
+                failed += 1
+        return computed, skipped, failed
 
     def _compute(self, cell: Cell) -> bool:
         with CellLock(cell) as lock:

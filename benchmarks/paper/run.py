@@ -60,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             runner = Runner(protocol, dry_run=args.dry_run)
             missing = [c for c in cells if not c.path.exists()]
             print(f"[paper] {table}: {len(cells) - len(missing)} of {len(cells)} cells done")
-            done, busy = runner.run(missing)
-            skipped += busy
+            done, busy, failed = runner.run(missing)
+            skipped += busy + failed
             if args.dry_run:
                 for command in runner.commands:
                     print("  " + " ".join(command[1:]))

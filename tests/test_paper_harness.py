@@ -38,6 +38,7 @@ def protocol(tmp_path, monkeypatch):
 def test_table_cells_cover_the_protocol(protocol):
     cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])}
     assert len(cells) == 1 + 3 * 6  # the automatic TDP and three methods at six intervals
+    assert "diffuser@n=1" not in cells and cells["diffuser"].planner == "diffuser"  # n = 1 is Table 1's Diffuser
     assert cells["diffuser@n=8"].planner == "diffuser_interval"
     assert "planners.diffuser_interval.replan_interval=8" in cells["diffuser@n=8"].overrides
     assert cells["tdp_fixed@n=4"].calibrated is None and cells["tdp"].calibrated == "value"

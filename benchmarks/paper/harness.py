@@ -124,11 +124,14 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
     if table == "fig3":
         out = [cell("tdp")]
         for n in spec["intervals"]:
-            out += [cell("diffuser", f"diffuser@n={n}", [f"planners.diffuser_interval.replan_interval={n}"],
-                         planner="diffuser_interval"),
-                    cell("dd", f"dd@n={n}", [f"planners.dd.replan_interval={n}"]),
-                    cell("tdp", f"tdp_fixed@n={n}", ["planners.tdp.replan=interval", f"planners.tdp.interval={n}"],
-                         calibrated=None, quantile=None)]
+            if n == 1:  # replanning every step is Table 1's Diffuser and DD
+                out += [cell("diffuser"), cell("dd")]
+            else:
+                out += [cell("diffuser", fig3_name("diffuser", n), [f"planners.diffuser_interval.replan_interval={n}"],
+                             planner="diffuser_interval"),
+                        cell("dd", fig3_name("dd", n), [f"planners.dd.replan_interval={n}"])]
+            out.append(cell("tdp", fig3_name("tdp_fixed", n), ["planners.tdp.replan=interval", f"planners.tdp.interval={n}"],
+                            calibrated=None, quantile=None))
         return out
     if table == "table2":
         num_candidates = _profile(protocol, "cpu")["num_candidates"]
@@ -154,6 +157,11 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
             out.append(cell("diffuser", f"ddim@stride={stride}", [f"planners.ddim.stride={stride}"], planner="ddim"))
         return out
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
+
+
+def fig3_name(method: str, n: int) -> str:
+    """The cell name of ``method`` (diffuser, dd, tdp_fixed) replanning every ``n`` steps in Fig. 3."""
+    return method if n == 1 and method != "tdp_fixed" else f"{method}@n={n}"
 
 
 def _profile(protocol: dict, name: str) -> dict:

@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 import harness
-from harness import Pooled, load_paper_numbers, paired, pool, table_cells
+from harness import Pooled, fig3_name, load_paper_numbers, paired, pool, table_cells
 
 NAMES = {
     "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss)", "cql": "CQL (torchrl CQLLoss)",
@@ -111,13 +111,13 @@ def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
              "|---|---|" + "---|" * (len(ns) + 1)]
     for task in tasks:
         auto = _score(pooled.get((task, "tdp")))
-        for method, label in (("diffuser@n=", "Diffuser"), ("dd@n=", "Decision Diffuser"), ("tdp_fixed@n=", "TDP, fixed n")):
-            cells = [_score(pooled.get((task, f"{method}{n}"))) for n in ns]
+        for method, label in (("diffuser", "Diffuser"), ("dd", "Decision Diffuser"), ("tdp_fixed", "TDP, fixed n")):
+            cells = [_score(pooled.get((task, fig3_name(method, n)))) for n in ns]
             lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {auto} |")
 
     def draw(ax, task):
-        for method, label in (("diffuser@n=", "Diffuser"), ("dd@n=", "DD"), ("tdp_fixed@n=", "TDP fixed n")):
-            points = _sweep(pooled, task, method, ns)
+        for method, label in (("diffuser", "Diffuser"), ("dd", "DD"), ("tdp_fixed", "TDP fixed n")):
+            points = [(n, pooled[(task, fig3_name(method, n))]) for n in ns if (task, fig3_name(method, n)) in pooled]
             if points:
                 ax.errorbar([n for n, _ in points], [p.mean_se()[0] for _, p in points],
                             yerr=[p.mean_se()[1] for _, p in points], marker="o", capsize=3, label=label)

@@ -66,6 +66,7 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     text = render.render_table1(protocol)
     row = next(line for line in text.splitlines() if line.startswith("| TDP |"))
     assert f"{tdp['result']['score_mean']:.1f} ± " in row and row.rstrip().endswith("| 74.0 |")  # the paper's beside ours
+    assert (harness.RESULTS / "table1.png").stat().st_size > 0 and "![Table 1](table1.png)" in text
     _check_zoo_export(protocol, tmp_path / "zoo", tdp)
 
 

@@ -72,20 +72,37 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
                 f"{_paper(paper.get(task, {}).get(m))} |")
         lines.append("")
+    measured = [t for t in tasks or spec["tasks"] if any(pooled.get((t, m)) for m in spec["methods"])]
+    if measured:
+        path = _figure(harness.RESULTS / "table1.png", measured, lambda ax, task: _bars(ax, task, spec["methods"], pooled, paper),
+                       "", width=1.0 + 0.55 * len(spec["methods"]))
+        lines += [f"![Table 1]({path.name})", ""]
     return "\n".join(lines)
+
+
+def _bars(ax, task: str, methods: list[str], pooled: dict, paper: dict) -> None:
+    """Our score ± se per method as bars, the paper's as black markers."""
+    xs = range(len(methods))
+    ours = [pooled.get((task, m)) for m in methods]
+    ax.bar(xs, [p.mean_se()[0] if p else 0 for p in ours], yerr=[p.mean_se()[1] if p else 0 for p in ours],
+           capsize=3, color=["C0" if p else "none" for p in ours], label="ours (data made here)")
+    ref = [(x, paper.get(task, {}).get(m)) for x, m in zip(xs, methods)]
+    ax.plot([x for x, v in ref if v is not None], [v for _, v in ref if v is not None], "k_", markersize=14,
+            markeredgewidth=2, label="paper (D4RL v2)")
+    ax.set_xticks(list(xs), methods, rotation=60, fontsize=8)
 
 
 def _sweep(pooled: dict, task: str, prefix: str, values: list) -> list[tuple[float, Pooled]]:
     return [(v, pooled[(task, f"{prefix}{v}")]) for v in values if (task, f"{prefix}{v}") in pooled]
 
 
-def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear") -> Path:
+def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear", width: float = 4.2) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(width * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         draw(ax, task)
         ax.set_title(task)

@@ -54,21 +54,23 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
     cells = table_cells(protocol, "table1", tasks)
     pooled = pool(cells)
     lines = ["## Table 1: normalized score and decision frequency", "", DATA_NOTE,
-             "Δ columns: paired differences over the shared evaluation episodes (same start states).", ""]
+             "Δ columns: paired differences over the shared evaluation episodes (same start states). decisions/s: "
+             "5 batched envs, 1 thread, beside another 1-thread job (see BENCHMARKS.md for controlled timings).", ""]
     for task in tasks or spec["tasks"]:
         rows = {m: pooled.get((task, m)) for m in spec["methods"]}
         if not any(rows.values()):
             lines += [f"### {task}: {NOT_RUN}", ""]
             continue
-        seeds = sorted({c.seed for c in cells if c.task == task})
+        seeds = sorted({seed for m, p in rows.items() if p and m != "data" for seed in p.seeds})
         lines += [f"### {task} (training seeds {seeds})", "",
-                  "| method | ours: score ± se | episodes | Δ vs BC | Δ vs Diffuser | decisions/s | calls/decision "
-                  "| replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|"]
+                  "| method | ours: score ± se | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser | decisions/s "
+                  "| calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|"]
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             lines.append(
                 f"| {NAMES.get(m, m)} | {_score(p)} | {episodes} | {_delta(p, rows.get('bc'))} | "
-                f"{_delta(p, rows.get('diffuser'))} | {_num(p and p.mean('decisions_per_s'), '.2f')} | "
+                f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "
+                f"{_num(p and p.mean('decisions_per_s'), '.2f')} | "
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
                 f"{_paper(paper.get(task, {}).get(m))} |")
         lines.append("")

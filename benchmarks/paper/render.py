@@ -86,8 +86,8 @@ def _bars(ax, task: str, methods: list[str], pooled: dict, paper: dict) -> None:
     """Our score ± se per method as bars, the paper's as black markers."""
     xs = range(len(methods))
     ours = [pooled.get((task, m)) for m in methods]
-    ax.bar(xs, [p.mean_se()[0] if p else 0 for p in ours], yerr=[p.mean_se()[1] if p else 0 for p in ours],
-           capsize=3, color=["C0" if p else "none" for p in ours], label="ours (data made here)")
+    ax.bar(xs, [p.mean_se()[0] if p else math.nan for p in ours], yerr=[p.mean_se()[1] if p else math.nan for p in ours],
+           capsize=3, label="ours (data made here)")
     ref = [(x, paper.get(task, {}).get(m)) for x, m in zip(xs, methods)]
     ax.plot([x for x, v in ref if v is not None], [v for _, v in ref if v is not None], "k_", markersize=14,
             markeredgewidth=2, label="paper (D4RL v2)")
@@ -106,10 +106,10 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
 
     fig, axes = plt.subplots(1, len(tasks), figsize=(width * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
+        ax.set_xscale(xscale)
         draw(ax, task)
         ax.set_title(task)
         ax.set_xlabel(xlabel)
-        ax.set_xscale(xscale)
         ax.set_ylabel("normalized score")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)

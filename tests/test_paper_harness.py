@@ -85,6 +85,9 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     original = harness.RUNS / "hopper_medium-cpu-s0" / "checkpoint.pt"
     slim = zoo_checkpoint("hopper_medium-cpu-s0", zoo_dir)
     assert check_zoo(zoo_dir) == [] and slim.stat().st_size < original.stat().st_size / 2
+    written = slim.stat().st_mtime_ns
+    harness.update_zoo(protocol, zoo_dir)  # the same weights again: the file is kept as it is
+    assert slim.stat().st_mtime_ns == written and check_zoo(zoo_dir) == []
     actions = []
     for path in (original, slim):
         planner = load_planner(path, "tdp")

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_tdp.checkpoint import content_digest, load_checkpoint, save_checkpoint
 
 ZOO = Path(__file__).resolve().parents[1] / "zoo"
 MANIFEST = "manifest.json"
@@ -56,14 +56,20 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
     zoo_dir = Path(zoo_dir)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     bundle = load_checkpoint(checkpoint)
-    path = save_checkpoint(zoo_dir / f"{name}.pt", slim_bundle(bundle))
+    slim = slim_bundle(bundle)
+    content = content_digest(slim)
+    manifest = read_manifest(zoo_dir)
+    path = zoo_dir / f"{name}.pt"
+    old = manifest["models"].get(name, {})
+    if not (old.get("content_sha256") == content and path.is_file() and file_sha256(path) == old.get("sha256")):
+        save_checkpoint(path, slim)  # new or changed weights; unchanged ones keep their file (and its git history)
     entry = {
-        "file": path.name, "bytes": path.stat().st_size, "sha256": file_sha256(path), "steps": bundle["step"],
+        "file": path.name, "bytes": path.stat().st_size, "sha256": file_sha256(path), "content_sha256": content,
+        "steps": bundle["step"],
         "seed": bundle["config"].get("seed"), "profile": bundle["config"]["profile"]["name"],
         "task": bundle["config"]["task"]["name"], "dataset_id": bundle.get("dataset_id"),
         "dataset_fingerprint": bundle.get("dataset_fingerprint"), **info,
     }
-    manifest = read_manifest(zoo_dir)
     manifest["models"][name] = entry
     _write_manifest(zoo_dir, manifest)
     return entry

@@ -60,6 +60,9 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     assert "seed=100000" in calibration["commands"][-1] and "seed=0" in tdp["commands"][-1]
     assert tdp["result"]["episodes"] == 2 and tdp["result"]["checkpoint_step"] == 4 and tdp["commit"]
     assert harness.read_cell(cells[0])["result"]["episodes"] >= 1  # the dataset's own episodes
+    sweep = next(c for c in harness.table_cells(protocol, "fig3") if c.name == "tdp_fixed@n=2")
+    assert runner.run([sweep]) == (1, 0, 0)  # a sweep point's name ('@', '=') makes a valid hydra override
+    assert harness.read_cell(sweep)["result"]["replan_interval"] <= 2
     # a second run finds every cell done and runs nothing
     again = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     assert again.run(cells) == (0, 0, 0) and again.commands == []

@@ -323,7 +323,7 @@ class Runner:
         run_dir = self.model_dir(cell)
         common = [f"task={cell.task}", f"profile={cell.profile}", f"run_dir={self._rel(run_dir)}", *self.planner_overrides]
         train = self._ensure_model(cell, common)
-        out_dir = RUNS / "eval" / cell.task / f"s{cell.seed}" / cell.name
+        out_dir = RUNS / "eval" / cell.task / f"s{cell.seed}" / cell.name.replace("@", "_").replace("=", "")  # hydra-safe
         if cell.calibrate is not None:
             cal = self.protocol["calibration"]
             episodes, seed = cal["episodes"], cell.seed + cal["seed_offset"]

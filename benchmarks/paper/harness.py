@@ -257,12 +257,12 @@ class Runner:
                 return False
             if cell.path.exists():  # finished by another process meanwhile
                 return True
-            start = time.perf_counter()
+            start, code = time.perf_counter(), commit()  # the code the cell runs with, not the code at its end
             print(f"[paper] {cell.id} ...")
             result, commands = self._result(cell)
             if self.dry_run:
                 return True
-            payload = {"cell": asdict(cell), "result": result, "commands": commands, "commit": commit(),
+            payload = {"cell": asdict(cell), "result": result, "commands": commands, "commit": code,
                        "date": datetime.date.today().isoformat(), "seconds": time.perf_counter() - start}
             _write_json(cell.path, payload)
             score = result.get("score_mean", result.get("return_mean"))

@@ -99,6 +99,12 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
         torch.manual_seed(0)
         actions.append(planner(td)["action"])
     torch.testing.assert_close(actions[0], actions[1])  # the zoo keeps the EMA weights the original acts with
+    # tdp-evaluate runs the zoo model's cell without the recipes: the same episodes as the cell
+    from torchrl_tdp.cli import evaluate as tdp_evaluate
+
+    again = tdp_evaluate(["hopper_medium-cpu-s0", "--cell", "tdp", "--zoo", str(zoo_dir), "--episodes", "2",
+                          "--num-envs", "2", "--max-steps", "12"])
+    assert again["returns"] == pytest.approx(tdp["result"]["returns"])
     data = bytearray(slim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     slim.write_bytes(bytes(data))

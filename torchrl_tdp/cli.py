@@ -1,10 +1,94 @@
-"""Console entry point ``tdp-generate``: make the datasets of this project (package code, so it
-works from any install). The train / evaluate / demo recipes are scripts of a source checkout,
-as TorchRL's own are: ``python sota-implementations/tdp/train.py``."""
+"""Console entry points (package code, so they work from any install): ``tdp-generate`` makes the
+datasets of this project; ``tdp-evaluate`` runs a planner of a zoo model (or any checkpoint) on
+its dataset's env. The train / evaluate / demo recipes are scripts of a source checkout, as
+TorchRL's own are: ``python sota-implementations/tdp/train.py``."""
 from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
 
 
 def generate() -> None:
     from torchrl_tdp.data.generate import main
 
     main()
+
+
+def _value(text: str) -> Any:
+    """A hydra override's value: int, float (``inf`` too), bool, null, else the string."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False, "null": None}.get(text.lower(), text)
+
+
+def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
+    """``planners.<planner>.<key>=<value>`` hydra overrides -> ``{key: value}``."""
+    out = {}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        parts = key.split(".")
+        if not sep or len(parts) != 3 or parts[0] != "planners" or parts[1] != planner:
+            raise ValueError(f"override {item!r} is not of the form planners.{planner}.<key>=<value>")
+        out[parts[2]] = _value(value)
+    return out
+
+
+def evaluate(argv: list[str] | None = None) -> dict[str, Any]:
+    """``tdp-evaluate MODEL``: MODEL is a zoo name (``zoo/manifest.json``) or a checkpoint path.
+    ``--cell NAME`` takes the planner and settings a zoo model's cell was evaluated with (e.g.
+    Table 1's ``tdp`` with its calibrated threshold), so the same seeds give the same episodes."""
+    parser = argparse.ArgumentParser(prog="tdp-evaluate", description=evaluate.__doc__)
+    parser.add_argument("model", help="a zoo model name or a checkpoint path")
+    parser.add_argument("--cell", help="a zoo model's cell (its planner and overrides), e.g. tdp")
+    parser.add_argument("--planner", default="tdp", help="a planner of the checkpoint's config (default tdp)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="planners.P.KEY=VALUE", help="planner settings")
+    parser.add_argument("--episodes", type=int, default=15)
+    parser.add_argument("--num-envs", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the cell's, else 0)")
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--zoo", type=Path, default=None, help="another zoo folder (default: the repository's zoo/)")
+    args = parser.parse_args(argv)
+    import torch
+
+    from torchrl_tdp.envs import env_from_spec, make_env
+    from torchrl_tdp.evaluation import evaluate_planner
+    from torchrl_tdp.loading import load_planner
+    from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
+
+    zoo_dir = args.zoo or ZOO
+    path = Path(args.model)
+    planner_name, overrides = args.planner, list(args.set)
+    if not path.is_file():
+        path = zoo_checkpoint(args.model, zoo_dir)
+        if args.cell:
+            cells = read_manifest(zoo_dir)["models"][args.model]["scores"]
+            if args.cell not in cells:
+                parser.error(f"zoo model {args.model} has no cell {args.cell!r}: it has {sorted(cells)}")
+            planner_name = cells[args.cell]["planner"]
+            overrides = [*cells[args.cell]["overrides"], *overrides]
+            args.seed = cells[args.cell]["seed"] if args.seed is None else args.seed
+    elif args.cell:
+        parser.error("--cell needs a zoo model name, not a checkpoint path")
+    if args.episodes < 1 or args.num_envs < 1:
+        parser.error("--episodes and --num-envs must be >= 1")
+    torch.set_num_threads(args.threads)
+    planner = load_planner(path, planner_name, **planner_overrides(overrides, planner_name))
+    env_id, kwargs = env_from_spec(planner.eval_env_spec)
+    max_steps = args.max_steps or kwargs.get("max_episode_steps") or 1000
+    kwargs["max_episode_steps"] = max_steps
+    env = make_env(env_id, kwargs, num_envs=min(args.num_envs, args.episodes), primer_from=planner,
+                   observation_keys=planner.observation_keys)
+    result = evaluate_planner(env, planner, args.episodes, max_steps, planner.ref_scores, seed=args.seed or 0,
+                              progress=f"evaluate {planner_name}")
+    env.close()
+    score = f"score {result['score_mean']:.1f} ± {result['score_se']:.1f}, " if "score_mean" in result else ""
+    print(f"[tdp-evaluate] {args.model} {planner_name}: {score}return {result['return_mean']:.1f} over "
+          f"{result['episodes']} episodes, {result['decisions_per_s']:.1f} decisions/s")
+    print(json.dumps({k: v for k, v in result.items() if k != "returns"}, indent=2))
+    return result

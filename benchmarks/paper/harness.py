@@ -459,10 +459,12 @@ def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
             if payload is None or cell.profile is None or cell.calibrate is not None:
                 continue
             r = payload["result"]
+            evaluated = shlex.split(payload["commands"][-1])  # the planner settings it ran with (tdp-evaluate --cell)
             scores.setdefault(Runner.model_dir(cell), {})[cell.name] = {
                 "score_mean": round(r.get("score_mean", r["return_mean"]), 2),
                 "score_se": round(r.get("score_se", r["return_se"]), 2), "episodes": r["episodes"],
-                "checkpoint_step": r["checkpoint_step"]}
+                "checkpoint_step": r["checkpoint_step"], "planner": cell.planner, "seed": cell.seed,
+                "overrides": [a for a in evaluated if a.startswith(f"planners.{cell.planner}.")]}
     added = []
     for run_dir, cell_scores in sorted(scores.items()):
         steps = {s["checkpoint_step"] for s in cell_scores.values()}

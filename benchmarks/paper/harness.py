@@ -141,11 +141,11 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
         out = []
         for criterion in ("value", "state"):
             for q in protocol["calibration"]["quantiles"]:
-                if criterion == "value" and q == protocol["calibration"]["main_quantile"]:
-                    out.append(cell("tdp"))  # the same run as Table 1's TDP
+                name = fig5_name(protocol, criterion, q)
+                if name == "tdp":
+                    out.append(cell("tdp"))
                     continue
-                out.append(cell("tdp", f"tdp_{criterion}@q={q}", [f"planners.tdp.replan={criterion}"],
-                                calibrated=criterion, quantile=q))
+                out.append(cell("tdp", name, [f"planners.tdp.replan={criterion}"], calibrated=criterion, quantile=q))
         return out
     if table == "table4":
         out = [cell("diffuser"), cell("tdp")]
@@ -162,6 +162,13 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
 def fig3_name(method: str, n: int) -> str:
     """The cell name of ``method`` (diffuser, dd, tdp_fixed) replanning every ``n`` steps in Fig. 3."""
     return method if n == 1 and method != "tdp_fixed" else f"{method}@n={n}"
+
+
+def fig5_name(protocol: dict, criterion: str, q: float) -> str:
+    """The cell name of TDP with ``criterion`` at calibrated quantile ``q`` in Fig. 5 (the value
+    criterion at the main quantile is Table 1's TDP itself)."""
+    main = protocol["calibration"]["main_quantile"]
+    return "tdp" if criterion == "value" and q == main else f"tdp_{criterion}@q={q}"
 
 
 def _profile(protocol: dict, name: str) -> dict:
@@ -372,9 +379,7 @@ def dataset_result(task: str) -> dict:
 
     spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
     data = load_offline_data(spec)
-    t = data.transitions
-    returns = np.zeros(int(t["episode"].max()) + 1)
-    np.add.at(returns, t["episode"].numpy(), t["next", "reward"].reshape(-1).numpy())
+    returns = data.episode_returns().numpy()
     result = {"episodes": int(returns.size), "return_mean": float(returns.mean()),
               "return_se": float(returns.std(ddof=1) / math.sqrt(returns.size)), "dataset": data.dataset_id,
               "fingerprint": data.fingerprint()}

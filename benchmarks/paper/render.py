@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 import harness
-from harness import Pooled, fig3_name, load_paper_numbers, paired, pool, table_cells
+from harness import Pooled, fig3_name, fig5_name, load_paper_numbers, paired, pool, table_cells
 
 NAMES = {
     "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss)", "cql": "CQL (torchrl CQLLoss)",
@@ -143,10 +143,15 @@ def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
         if (task, "tdp") in pooled:
             ax.axhline(pooled[(task, "tdp")].mean_se()[0], linestyle="--", color="k", label="TDP automatic")
 
-    if any(k[0] in tasks for k in pooled):
-        path = _figure(harness.RESULTS / "fig3.png", tasks, draw, "replanning interval n", "log")
-        lines += ["", f"![Fig. 3]({path.name})"]
-    return "\n".join(lines)
+    return "\n".join(lines + _figure_lines("fig3.png", "Fig. 3", tasks, pooled, draw, "replanning interval n"))
+
+
+def _figure_lines(file: str, title: str, tasks: list[str], pooled: dict, draw, xlabel: str) -> list[str]:
+    """A sweep's log-x figure (one panel per task) and its markdown link, once any of its cells exist."""
+    if not any(task in tasks for task, _ in pooled):
+        return []
+    path = _figure(harness.RESULTS / file, tasks, draw, xlabel, "log")
+    return ["", f"![{title}]({path.name})"]
 
 
 def render_table2(protocol: dict, tasks: list[str] | None = None) -> str:
@@ -169,10 +174,9 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
     cells = table_cells(protocol, "fig5", tasks)
     pooled = pool(cells)
     qs = protocol["calibration"]["quantiles"]
-    main = protocol["calibration"]["main_quantile"]
 
     def name(criterion, q):
-        return "tdp" if criterion == "value" and q == main else f"tdp_{criterion}@q={q}"
+        return fig5_name(protocol, criterion, q)
 
     lines = ["## Fig. 5: value vs state criterion", "", DATA_NOTE,
              "Thresholds: the criterion's quantiles q on calibration rollouts (5 episodes, seeds apart from the "
@@ -194,10 +198,7 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
                 ax.errorbar([1 / p.mean("replan_interval") for p in points], [p.mean_se()[0] for p in points],
                             yerr=[p.mean_se()[1] for p in points], marker="o", capsize=3, label=f"{criterion} criterion")
 
-    if any(k[0] in tasks for k in pooled):
-        path = _figure(harness.RESULTS / "fig5.png", tasks, draw, "replanning ratio (replans per step)", "log")
-        lines += ["", f"![Fig. 5]({path.name})"]
-    return "\n".join(lines)
+    return "\n".join(lines + _figure_lines("fig5.png", "Fig. 5", tasks, pooled, draw, "replanning ratio (replans per step)"))
 
 
 def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:

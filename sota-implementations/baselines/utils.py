@@ -70,8 +70,7 @@ def reward_scale(cfg: DictConfig, data: OfflineData) -> float:
     """IQL's locomotion reward scale ``1000 / (max - min episode return)``; 1 without it."""
     if cfg.algo.reward_normalization == "none":
         return 1.0
-    t = data.transitions
-    returns = torch.zeros(int(t["episode"].max()) + 1).index_add_(0, t["episode"], t["next", "reward"].reshape(-1))
+    returns = data.episode_returns()
     spread = float(returns.max() - returns.min())
     if not spread > 0:
         raise ValueError(f"dataset {data.dataset_id}: every episode has the same return, reward_normalization=returns "

@@ -52,6 +52,12 @@ class OfflineData:
     def num_episodes(self) -> int:
         return int(self.transitions["episode"].unique().numel())
 
+    def episode_returns(self) -> torch.Tensor:
+        """Undiscounted return of each episode ``[num_episodes]``, in episode-index order."""
+        t = self.transitions
+        rewards = t["next", "reward"].reshape(-1).double()
+        return torch.zeros(int(t["episode"].max()) + 1, dtype=torch.float64).index_add_(0, t["episode"], rewards)
+
     def fingerprint(self) -> str:
         """A short hash of the content (sizes and per-key sums), to tell datasets apart."""
         t = self.transitions

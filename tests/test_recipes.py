@@ -113,7 +113,7 @@ def test_bad_checkpoints_and_config_keys(maze_data, tmp_path):
 
 
 def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
-    cfg = config(tmp_path, "train.steps=2")
+    cfg = config(tmp_path, "train.steps=2", "dataset.reward_scale=0.5")
     ckpt = train_recipe.train(cfg)
     results = evaluate_recipe.evaluate(cfg)
     assert set(results) == {"tdp", "unguided", "bc", "diffuser"}
@@ -130,6 +130,10 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     planner = load_planner(ckpt, "unguided", num_candidates=2, top_m=1)
     assert planner.guide is None and planner.num_candidates == 2 and planner.eval_env_spec["id"].startswith("PointMaze")
     assert load_planner(ckpt, "tdp", guide=None).guide is None
+    # TDP's value criterion scales the env's rewards as the value targets were scaled in training
+    assert load_planner(ckpt, "tdp").reward_scale == 0.5 and load_planner(ckpt, "tdp", reward_scale=2.0).reward_scale == 2.0
+    bundle, models, obs_norm, act_norm = load_trained(ckpt)
+    assert make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, None)["tdp"].reward_scale == 0.5
     assert load_planner(ckpt, "tdp", guide={"scale": 3.0, "apply_to": "mean"}).guide.scale == 3.0
     with pytest.raises(KeyError, match="configures no planner"):
         load_planner(ckpt, "nope")

@@ -79,11 +79,13 @@ def make_planner(
     action_normalizer: Normalizer,
     action_spec: TensorSpec | None = None,
     loss_cfg: Mapping | None = None,
+    reward_scale: float = 1.0,
     **overrides: Any,
 ) -> DiffusionPlannerBase:
     """A planner of ``planner_cfg['type']`` running the trained ``models``.
 
-    With ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed
+    ``reward_scale`` is the factor the value targets were trained with (the dataset's); TDP's
+    value criterion applies it to the env's rewards (other planners do not read rewards). With ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed
     either network a noise-level layout that training never produced. ``overrides`` replace
     settings of ``planner_cfg``; ``guide`` may be ``None`` (unguided), a mapping or a
     :class:`GuideConfig`.
@@ -97,6 +99,7 @@ def make_planner(
     guide = guide_cfg if guide_cfg is None or isinstance(guide_cfg, GuideConfig) else GuideConfig(**dict(guide_cfg))
     if kind == "tdp":
         options.setdefault("kappa", model_cfg["kappa"])
+        options.setdefault("reward_scale", reward_scale)
     networks = (models["denoiser"],) if kind == "dd" else (models["denoiser"], models["value"])
     planner = PLANNER_TYPES[kind](
         *networks,

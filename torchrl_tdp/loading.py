@@ -62,11 +62,9 @@ def load_planner(
     planners = bundle["config"]["planners"]
     if planner not in planners:
         raise KeyError(f"checkpoint {checkpoint} configures no planner {planner!r}: it has {sorted(planners)}")
-    cfg = planners[planner]
-    if cfg.get("type") == "tdp":
-        overrides.setdefault("reward_scale", bundle["config"]["dataset"]["reward_scale"])
-    actor = make_planner(cfg, models, bundle["model_config"], obs_norm, act_norm, action_spec,
-                         loss_cfg=bundle["config"]["loss"], **overrides)
+    reward_scale = overrides.pop("reward_scale", bundle["config"]["dataset"]["reward_scale"])
+    actor = make_planner(planners[planner], models, bundle["model_config"], obs_norm, act_norm, action_spec,
+                         loss_cfg=bundle["config"]["loss"], reward_scale=reward_scale, **overrides)
     actor.eval_env_spec = bundle.get("eval_env_spec")
     actor.observation_keys = tuple(bundle.get("observation_keys") or DEFAULT_OBSERVATION_KEYS)
     actor.dataset_id = bundle.get("dataset_id")

@@ -209,7 +209,6 @@ def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, ac
     device = device or resolve_device(cfg.device)
     return {
         name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
-                           loss_cfg=bundle["config"]["loss"],
-                           **({"reward_scale": cfg.dataset.reward_scale} if cfg.planners[name].type == "tdp" else {})).to(device)
+                           loss_cfg=bundle["config"]["loss"], reward_scale=cfg.dataset.reward_scale).to(device)
         for name in names
     }

@@ -139,8 +139,7 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
         load_planner(ckpt, "nope")
 
 
-@pytest.mark.parametrize("task", ["pointmaze_umaze", "pointmaze_umaze_dwell", "pointmaze_medium", "pointmaze_large",
-                                  "hopper_medium", "walker2d_medium", "halfcheetah_medium"])
+@pytest.mark.parametrize("task", sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")))
 @pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd"])
 def test_every_task_and_profile_composes(task, profile):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):

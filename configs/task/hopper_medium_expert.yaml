@@ -8,5 +8,5 @@ replan_threshold: 10.0   # not yet calibrated on these tasks: read criterion_qua
 returns_scale: 400.0      # Decision Diffuser's condition = return-to-go / returns_scale
 dd_target_return: 384.0   # Decision Diffuser conditions on this return-to-go (the data's q99)
 value_horizon: null
-guide_scale: 0.1         # Diffuser's Hopper/Walker2d setting
-guide_t_stopgrad: 2      # no gradient at levels <= 2 (Diffuser's t_stopgrad)
+guide_scale: 0.0001      # Diffuser's hopper-medium-expert override (config/locomotion.py)
+guide_t_stopgrad: 4      # no gradient at levels <= 4 (the same override)

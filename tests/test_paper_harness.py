@@ -43,7 +43,8 @@ def test_table_cells_cover_the_protocol(protocol):
     assert "planners.diffuser_interval.replan_interval=8" in cells["diffuser@n=8"].overrides
     assert cells["tdp_fixed@n=4"].calibrated is None and cells["tdp"].calibrated == "value"
     fig5 = [c.name for c in harness.table_cells(harness.load_protocol(), "fig5", ["hopper_medium"])]
-    assert "tdp" in fig5 and "tdp_value@q=0.95" not in fig5 and len(fig5) == 10  # the main quantile is Table 1's TDP
+    assert "tdp" in fig5 and "tdp_value@q=0.95" not in fig5 and len(fig5) == 11  # the main quantile is Table 1's TDP
+    assert harness.NO_REPLAN in fig5  # and the control that never replans
     table1 = harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"])
     assert {c.seed for c in table1} == {0, 1}  # two training seeds on the Hopper rows
     assert {c.seed for c in harness.table_cells(harness.load_protocol(), "table2", ["hopper_medium"])} == {0}
@@ -63,6 +64,13 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     sweep = next(c for c in harness.table_cells(protocol, "fig3") if c.name == "tdp_fixed@n=2")
     assert runner.run([sweep]) == (1, 0, 0)  # a sweep point's name ('@', '=') makes a valid hydra override
     assert harness.read_cell(sweep)["result"]["replan_interval"] <= 2
+    never = next(c for c in harness.table_cells(protocol, "fig5") if c.name == harness.NO_REPLAN)
+    assert runner.run([never]) == (1, 0, 0)
+    result = harness.read_cell(never)["result"]
+    assert result["replan_interval"] == result["episode_length_mean"]  # one plan per episode, only refined
+    row = next(line for line in render.render_fig5(protocol).splitlines() if line.startswith("| hopper_medium | value"))
+    never_col, delta_col = [c.strip() for c in row.strip(" |").split("|")][-2:]
+    assert never_col.startswith(f"{result['score_mean']:.1f} ± ") and "±" in delta_col  # paired with Table 1's TDP
     # a second run finds every cell done and runs nothing
     again = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     assert again.run(cells) == (0, 0, 0) and again.commands == []

@@ -137,8 +137,8 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
         num_candidates = _profile(protocol, "cpu")["num_candidates"]
         return [cell("tdp"), cell("tdp", "tdp_all", [f"planners.tdp.top_m={num_candidates}"]),
                 cell("tdp", "tdp_best", ["planners.tdp.top_m=1"])]
-    if table == "fig5":
-        out = []
+    if table == "fig5":  # the control: refinement only, the plan of each episode's first step never replaced
+        out = [cell("tdp", NO_REPLAN, ["planners.tdp.threshold=inf"], calibrated=None, quantile=None)]
         for criterion in ("value", "state"):
             for q in protocol["calibration"]["quantiles"]:
                 name = fig5_name(protocol, criterion, q)
@@ -162,6 +162,9 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
 def fig3_name(method: str, n: int) -> str:
     """The cell name of ``method`` (diffuser, dd, tdp_fixed) replanning every ``n`` steps in Fig. 3."""
     return method if n == 1 and method != "tdp_fixed" else f"{method}@n={n}"
+
+
+NO_REPLAN = "tdp_no_replan"  # Fig. 5's point at replanning ratio 0 (one initial plan per episode)
 
 
 def fig5_name(protocol: dict, criterion: str, q: float) -> str:

@@ -49,7 +49,7 @@ tables:
     intervals: [1, 2, 4, 8, 16, 32]
   table2:                     # candidate selection: all M / the best one / the top m of M carried into refinement
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
-  fig5:                       # value vs state criterion over the calibrated thresholds
+  fig5:                       # value vs state criterion over the calibrated thresholds, and TDP never replanning
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
   table4:                     # the step-count sweeps of WS, TWS (warm-start level) and DDIM (stride) vs Diffuser
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]

@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 import harness
-from harness import Pooled, fig3_name, fig5_name, load_paper_numbers, paired, pool, table_cells
+from harness import NO_REPLAN, Pooled, fig3_name, fig5_name, load_paper_numbers, paired, pool, table_cells
 
 NAMES = {
     "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss)", "cql": "CQL (torchrl CQLLoss)",
@@ -178,18 +178,23 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
     def name(criterion, q):
         return fig5_name(protocol, criterion, q)
 
+    def cell_text(p):
+        ratio = p and p.mean("replan_interval")
+        return _score(p) + (f" ({1 / ratio:.3f})" if ratio else "")
+
     lines = ["## Fig. 5: value vs state criterion", "", DATA_NOTE,
              "Thresholds: the criterion's quantiles q on calibration rollouts (5 episodes, seeds apart from the "
-             "evaluation's, plans carried without replanning). Cells: score ± se (replanning ratio).", "",
-             "| task | criterion | " + " | ".join(f"q = {q}" for q in qs) + " |", "|---|---|" + "---|" * len(qs)]
+             "evaluation's, plans carried without replanning). Cells: score ± se (replanning ratio). 'never': the "
+             "control that only refines each episode's first plan (threshold ∞, the same cell for both criteria); "
+             "Δ: the main TDP (value, q = " f"{protocol['calibration']['main_quantile']}) minus it, paired.", "",
+             "| task | criterion | " + " | ".join(f"q = {q}" for q in qs) + " | never | Δ TDP - never |",
+             "|---|---|" + "---|" * (len(qs) + 2)]
     for task in tasks:
+        never = pooled.get((task, NO_REPLAN))
         for criterion in ("value", "state"):
-            row = []
-            for q in qs:
-                p = pooled.get((task, name(criterion, q)))
-                ratio = p and p.mean("replan_interval")
-                row.append(_score(p) + (f" ({1 / ratio:.3f})" if ratio else ""))
-            lines.append(f"| {task} | {criterion} | " + " | ".join(row) + " |")
+            row = [cell_text(pooled.get((task, name(criterion, q)))) for q in qs]
+            lines.append(f"| {task} | {criterion} | " + " | ".join(row) + f" | {cell_text(never)} | "
+                         f"{_delta(pooled.get((task, 'tdp')), never)} |")
 
     def draw(ax, task):
         for criterion in ("value", "state"):
@@ -197,6 +202,10 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
             if points:
                 ax.errorbar([1 / p.mean("replan_interval") for p in points], [p.mean_se()[0] for p in points],
                             yerr=[p.mean_se()[1] for p in points], marker="o", capsize=3, label=f"{criterion} criterion")
+        never = pooled.get((task, NO_REPLAN))
+        if never:
+            ax.errorbar([1 / never.mean("replan_interval")], [never.mean_se()[0]], yerr=[never.mean_se()[1]],
+                        marker="s", color="black", capsize=3, linestyle="none", label="never replans")
 
     return "\n".join(lines + _figure_lines("fig5.png", "Fig. 5", tasks, pooled, draw, "replanning ratio (replans per step)"))
 

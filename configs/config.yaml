@@ -125,6 +125,7 @@ evaluate:
   num_envs: ${profile.eval_envs}
   max_steps: null        # default: the dataset's evaluation episode length
   out_dir: ${run_dir}/eval
+  resume: true           # finished rounds are kept in out_dir/rounds/<planner>: a killed evaluation resumes there
   plot_steps: [0, 10, 50]
 
 logger:

@@ -1,3 +1,4 @@
+import json
 import os
 import sys
 from pathlib import Path
@@ -137,6 +138,26 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     assert load_planner(ckpt, "tdp", guide={"scale": 3.0, "apply_to": "mean"}).guide.scale == 3.0
     with pytest.raises(KeyError, match="configures no planner"):
         load_planner(ckpt, "nope")
+
+
+def test_a_killed_evaluation_resumes_at_its_first_unfinished_round(maze_data, tmp_path):
+    rounds2 = ["evaluate.planners=[tdp]", "evaluate.episodes=4", "evaluate.num_envs=2"]
+    cfg = config(tmp_path, "train.steps=2", *rounds2)
+    train_recipe.train(cfg)
+    first = evaluate_recipe.evaluate(cfg)["tdp"]
+    rounds = Path(cfg.evaluate.out_dir) / "rounds" / "tdp"
+    assert sorted(p.name for p in rounds.iterdir()) == ["round_0.json", "round_1.json"]
+    # killed during its second round: round 0 on disk (marked, to see it read back), round 1 not
+    saved = json.loads((rounds / "round_0.json").read_text())
+    saved["record"]["returns"] = [-1.0, -2.0]
+    (rounds / "round_0.json").write_text(json.dumps(saved))
+    (rounds / "round_1.json").unlink()
+    again = evaluate_recipe.evaluate(cfg)["tdp"]
+    assert again["returns"] == [-1.0, -2.0, *first["returns"][2:]]  # round 1 run again gives what it gave
+    # rounds of other settings are not read: another planner setting, or resume switched off
+    for change in ("evaluate.resume=false", "planners.tdp.top_m=1"):  # the marked round is still on disk for both
+        other = evaluate_recipe.evaluate(config(tmp_path, "train.steps=2", *rounds2, change))["tdp"]
+        assert other["returns"][:2] != [-1.0, -2.0]
 
 
 @pytest.mark.parametrize("task", sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")))

@@ -5,9 +5,12 @@ decisions per second, denoising network calls per decision, and the mean replann
 """
 from __future__ import annotations
 
+import json
 import math
 import time
-from typing import Any, Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -16,6 +19,7 @@ from torchrl.envs import EnvBase
 from tqdm import tqdm
 
 from torchrl_tdp.envs.scores import normalized_score
+from torchrl_tdp.runs import write_json_atomic
 
 CRITERION_QUANTILES = (0.5, 0.75, 0.9, 0.95, 0.99)  # reported for every rollout of a replanning criterion
 
@@ -41,6 +45,37 @@ class TimedPolicy:
         return out
 
 
+class RoundStore:
+    """Finished evaluation rounds on disk, ``<directory>/round_<r>.json``, so that a killed
+    evaluation resumes at its first unfinished round.
+
+    ``key`` says what the rounds evaluate (e.g. the checkpoint's digest, the planner's settings,
+    the seed, envs, steps, device and threads): a round written under another key is not used
+    but run again and overwritten.
+    """
+
+    def __init__(self, directory: str | Path, key: Mapping[str, Any]):
+        self.directory = Path(directory)
+        self.key = json.loads(json.dumps(key, sort_keys=True, default=str))  # as it reads back from disk
+
+    def path(self, r: int) -> Path:
+        return self.directory / f"round_{r}.json"
+
+    def get(self, r: int) -> dict[str, Any] | None:
+        """The record of round ``r`` if it was finished under this key, else ``None``."""
+        path = self.path(r)
+        if not path.exists():
+            return None
+        saved = json.loads(path.read_text())
+        if saved.get("key") != self.key:
+            tqdm.write(f"[evaluate] {path} was written for other settings: running round {r} again")
+            return None
+        return saved["record"]
+
+    def put(self, record: dict[str, Any]) -> None:
+        write_json_atomic(self.path(record["round"]), {"key": self.key, "record": record})
+
+
 def _first_episode(done: torch.Tensor) -> torch.Tensor:
     """Per env, the index of the step that ends its first episode (``done [E, T]``)."""
     steps = done.shape[1]
@@ -57,9 +92,11 @@ def run_rounds(
     seed: int = 0,
     keep_rollouts: bool = False,
     progress: str | None = None,
+    store: RoundStore | None = None,
 ) -> list[dict[str, Any]]:
     """Run evaluation rounds ``rounds`` (indices into ``ceil(num_episodes / E)`` rounds of ``E``
-    batched envs) and return one record per round.
+    batched envs) and return one record per round. With a ``store``, rounds it holds are read
+    back instead of run (they carry no rollout) and each new round is saved as it finishes.
 
     Round ``r`` seeds the envs with ``seed + 1000 r`` and torch (the planners' sampling noise)
     with the same number, and keeps the first episode of its first ``min(E, num_episodes - r E)``
@@ -71,6 +108,12 @@ def run_rounds(
     bar = tqdm(total=len(rounds) * max_steps, desc=progress, unit="step") if progress else None
     records = []
     for r in rounds:
+        saved = store.get(r) if store is not None else None
+        if saved is not None:
+            records.append(saved)
+            if bar is not None:
+                bar.update(max_steps)
+            continue
         timed = TimedPolicy(planner, bar, batch)
         env.set_seed(seed + 1000 * r)
         torch.manual_seed(seed + 1000 * r)
@@ -91,6 +134,8 @@ def run_rounds(
             if ("planner", "criterion") in ep.keys(include_nested=True):
                 values = ep["planner", "criterion"].reshape(-1)
                 record["criteria"].extend(values[~values.isnan()].tolist())
+        if store is not None:
+            store.put(record)
         if keep_rollouts:
             record["rollout"] = td
         records.append(record)
@@ -148,6 +193,7 @@ def evaluate_planner(
     keep_rollouts: bool = False,
     progress: str | None = None,
     shard: tuple[int, int] = (0, 1),
+    store: RoundStore | None = None,
 ) -> dict[str, Any]:
     """Roll ``planner`` out until ``num_episodes`` episodes (first episode of each env per round).
 
@@ -158,12 +204,13 @@ def evaluate_planner(
     ``shard=(rank, world_size)`` inside a ``torch.distributed`` job (e.g. torchrun): this process
     runs rounds ``rank, rank + world_size, ...`` and the records of all processes are gathered, so
     every process returns the result a single process would (the same ``returns``; latencies
-    are those of all processes' decisions, ``decisions_per_s`` per process).
+    are those of all processes' decisions, ``decisions_per_s`` per process). ``store``: resume
+    from (and save) finished rounds; ``rollouts`` then holds only the rounds run now.
     """
     rank, world_size = shard
     batch = env.batch_size.numel() if len(env.batch_size) else 1
     rounds = range(rank, math.ceil(num_episodes / batch), world_size)
-    records = run_rounds(env, planner, rounds, num_episodes, max_steps, seed, keep_rollouts, progress)
+    records = run_rounds(env, planner, rounds, num_episodes, max_steps, seed, keep_rollouts, progress, store)
     rollouts = [rec.pop("rollout") for rec in records if "rollout" in rec]
     if world_size > 1:
         import torch.distributed as dist

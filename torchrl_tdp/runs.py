@@ -1,10 +1,12 @@
-"""What every recipe run shares: seeding, config range checks, a run-dir lock, the logger.
+"""What every recipe run shares: seeding, config range checks, a run-dir lock, the logger,
+atomic JSON results.
 
 Used by the TDP recipes (``sota-implementations/tdp``) and the offline-RL baselines
 (``sota-implementations/baselines``), so both refuse bad settings, lock and log the same way.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import random
@@ -17,6 +19,17 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger, get_logger
 
 Rule = tuple[Callable[[Any], bool], str]
+
+
+def write_json_atomic(path: str | Path, payload: Any, **dump_kwargs: Any) -> Path:
+    """Write ``payload`` as JSON to ``path`` through a temporary file and a rename: a killed
+    writer leaves the previous file (or none), never half of one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(payload, **{"indent": 2, **dump_kwargs}) + "\n")
+    os.replace(tmp, path)
+    return path
 
 
 def seed_everything(seed: int) -> None:

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 from torchrl_tdp.checkpoint import content_digest, load_checkpoint, save_checkpoint
+from torchrl_tdp.runs import write_json_atomic
 
 ZOO = Path(__file__).resolve().parents[1] / "zoo"
 MANIFEST = "manifest.json"
@@ -44,10 +44,7 @@ def read_manifest(zoo_dir: Path = ZOO) -> dict[str, Any]:
 
 
 def _write_manifest(zoo_dir: Path, manifest: dict) -> None:
-    path = Path(zoo_dir) / MANIFEST
-    tmp = path.with_name(f".{MANIFEST}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(Path(zoo_dir) / MANIFEST, manifest, sort_keys=True)
 
 
 def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir: Path = ZOO) -> dict[str, Any]:

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from torchrl_tdp.runs import write_json_atomic
+
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -182,13 +184,6 @@ def read_cell(cell: Cell) -> dict | None:
     return json.loads(cell.path.read_text()) if cell.path.exists() else None
 
 
-def _write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
-
-
 def commit() -> str:
     """The commit the code ran at (``+dirty`` when tracked files differ from it)."""
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
@@ -274,7 +269,7 @@ class Runner:
                 return True
             payload = {"cell": asdict(cell), "result": result, "commands": commands, "commit": code,
                        "date": datetime.date.today().isoformat(), "seconds": time.perf_counter() - start}
-            _write_json(cell.path, payload)
+            write_json_atomic(cell.path, payload)
             score = result.get("score_mean", result.get("return_mean"))
             print(f"[paper] {cell.id}: {score if score is None else round(score, 2)} ({payload['seconds']:.0f}s)")
             return True

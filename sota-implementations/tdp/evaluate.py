@@ -7,6 +7,9 @@ Under torchrun each process runs every ``world_size``-th round of ``evaluate.num
 and rank 0 gathers them: the returns equal a single process's (each round is seeded on its own).
 Writes ``<evaluate.out_dir>/results.json``, a markdown table, and plots (returns with
 replanning events; for mazes the carried plans over the maze at ``evaluate.plot_steps``).
+Each finished round is kept in ``<out_dir>/rounds/<planner>/``: run again with the same
+settings, a killed evaluation resumes at its first unfinished round (``evaluate.resume=false``
+runs every round again).
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -33,7 +36,8 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.evaluation import evaluate_planner, paired_difference  # noqa: E402
+from torchrl_tdp.checkpoint import content_digest  # noqa: E402
+from torchrl_tdp.evaluation import RoundStore, evaluate_planner, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
@@ -109,6 +113,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
     is_maze = spec["id"].startswith("PointMaze")
     results, curves, snapshots = {}, {}, {}
+    digest = content_digest(bundle)
 
     def write_results() -> None:
         (out_dir / "results.json").write_text(json.dumps(
@@ -121,19 +126,26 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         # no env runs an episode that is thrown away; env i of a round starts where it would in a larger batch
         num_envs = min(cfg.evaluate.num_envs, episodes)
         env = make_eval_env(bundle, num_envs=num_envs, primer_from=planner, max_steps=max_steps)
+        # what a saved round depends on: the weights, the planner's settings, seeds, envs and where it ran
+        key = {"checkpoint_sha256": digest, "planner": OmegaConf.to_container(cfg.planners[name], resolve=True),
+               "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": max_steps,
+               "device": str(dist_info.device), "threads": cfg.train.threads}
+        store = RoundStore(out_dir / "rounds" / name, key) if cfg.evaluate.resume else None
         result = evaluate_planner(env, planner, episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,
-                                  shard=(dist_info.rank, dist_info.world_size))
+                                  shard=(dist_info.rank, dist_info.world_size), store=store)
         env.close()
         result["seconds"] = time.perf_counter() - start
         results[name] = result
         if not main:
             continue
-        td = result.pop("rollouts")[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
-        curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
-                        "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
-        if is_maze:
-            snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
+        rollouts = result.pop("rollouts")
+        if rollouts:  # the plots show the first round run now (none when every round was read back)
+            td = rollouts[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
+            curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
+                            "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
+            if is_maze:
+                snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
         write_results()  # each planner's result lands as soon as it exists
         print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
               f"({result['seconds']:.0f}s)")

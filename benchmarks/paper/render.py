@@ -104,15 +104,20 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from matplotlib.ticker import NullFormatter
+
     fig, axes = plt.subplots(1, len(tasks), figsize=(width * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         ax.set_xscale(xscale)
         draw(ax, task)
-        ax.set_title(task)
+        if xscale == "log":  # labels on the decades only: minor labels overlap on a narrow range
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_title(task if ax.has_data() else f"{task} (not run yet)")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("normalized score")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.has_data():
+            ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -103,7 +103,6 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     from matplotlib.ticker import NullFormatter
 
     fig, axes = plt.subplots(1, len(tasks), figsize=(width * len(tasks), 3.6), squeeze=False)
@@ -201,16 +200,18 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
             lines.append(f"| {task} | {criterion} | " + " | ".join(row) + f" | {cell_text(never)} | "
                          f"{_delta(pooled.get((task, 'tdp')), never)} |")
 
+    def plot(ax, points, **style):  # score ± se against the replanning ratio
+        ax.errorbar([1 / p.mean("replan_interval") for p in points], [p.mean_se()[0] for p in points],
+                    yerr=[p.mean_se()[1] for p in points], capsize=3, **style)
+
     def draw(ax, task):
         for criterion in ("value", "state"):
             points = [(pooled[(task, name(criterion, q))]) for q in qs if (task, name(criterion, q)) in pooled]
             if points:
-                ax.errorbar([1 / p.mean("replan_interval") for p in points], [p.mean_se()[0] for p in points],
-                            yerr=[p.mean_se()[1] for p in points], marker="o", capsize=3, label=f"{criterion} criterion")
+                plot(ax, points, marker="o", label=f"{criterion} criterion")
         never = pooled.get((task, NO_REPLAN))
         if never:
-            ax.errorbar([1 / never.mean("replan_interval")], [never.mean_se()[0]], yerr=[never.mean_se()[1]],
-                        marker="s", color="black", capsize=3, linestyle="none", label="never replans")
+            plot(ax, [never], marker="s", color="black", linestyle="none", label="never replans")
 
     return "\n".join(lines + _figure_lines("fig5.png", "Fig. 5", tasks, pooled, draw, "replanning ratio (replans per step)"))
 

@@ -76,6 +76,11 @@ class RoundStore:
         write_json_atomic(self.path(record["round"]), {"key": self.key, "record": record})
 
 
+def num_batched_envs(env: EnvBase) -> int:
+    """How many envs ``env`` steps at once (1 for an unbatched env)."""
+    return env.batch_size.numel() if len(env.batch_size) else 1
+
+
 def _first_episode(done: torch.Tensor) -> torch.Tensor:
     """Per env, the index of the step that ends its first episode (``done [E, T]``)."""
     steps = done.shape[1]
@@ -104,7 +109,7 @@ def run_rounds(
     ``planner`` may be any policy: the denoising calls and replanning intervals are recorded
     when it writes ``("planner", "denoise_steps" | "replanned")``.
     """
-    batch = env.batch_size.numel() if len(env.batch_size) else 1
+    batch = num_batched_envs(env)
     bar = tqdm(total=len(rounds) * max_steps, desc=progress, unit="step") if progress else None
     records = []
     for r in rounds:
@@ -208,7 +213,7 @@ def evaluate_planner(
     from (and save) finished rounds; ``rollouts`` then holds only the rounds run now.
     """
     rank, world_size = shard
-    batch = env.batch_size.numel() if len(env.batch_size) else 1
+    batch = num_batched_envs(env)
     rounds = range(rank, math.ceil(num_episodes / batch), world_size)
     records = run_rounds(env, planner, rounds, num_episodes, max_steps, seed, keep_rollouts, progress, store)
     rollouts = [rec.pop("rollout") for rec in records if "rollout" in rec]

@@ -37,7 +37,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_tdp.checkpoint import content_digest  # noqa: E402
-from torchrl_tdp.evaluation import RoundStore, evaluate_planner, paired_difference  # noqa: E402
+from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
@@ -141,7 +141,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
             continue
         rollouts = result.pop("rollouts")
         if rollouts:  # the plots show the first round run now (none when every round was read back)
-            td = rollouts[0].reshape(env.batch_size.numel() if len(env.batch_size) else 1, -1)
+            td = rollouts[0].reshape(num_batched_envs(env), -1)
             curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
                             "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
             if is_maze:

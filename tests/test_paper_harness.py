@@ -161,6 +161,7 @@ def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
     assert render._minimal_runtime(points, 95.0, complete=True) == "0.2000"
     assert render._minimal_runtime(points[:1], 95.0, complete=True) == "-"
     assert render._minimal_runtime(points[:1], 95.0, complete=False) == "not run"
+    assert render._minimal_runtime(points[2:], 95.0, complete=False) == "<= 0.4000 (sweep incomplete)"
 
 
 def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):

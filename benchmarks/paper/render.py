@@ -227,7 +227,7 @@ def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
               "ddim": ("ddim@stride=", spec["ddim_strides"])}
     lines = ["## Table 4: minimal runtime keeping >= 95 % of Diffuser's score", "", DATA_NOTE,
              "Runtime: mean seconds per decision of the 5-env batch (1 thread). A dash: no sweep point keeps "
-             f"{keep:.0%} of Diffuser's mean score; 'not run': the sweep is incomplete.", "",
+             f"{keep:.0%} of Diffuser's mean score; 'not run': the sweep is incomplete and no point run yet keeps it.", "",
              "| task | Diffuser score | WS | paper | TWS | paper | DDIM | paper | TDP | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
     detail = ["", "Sweep points: score ± se, runtime (s).", "", "| task | method | point | score | runtime (s) |",
               "|---|---|---|---|---|"]
@@ -254,8 +254,8 @@ def _minimal_runtime(points: list[tuple[float, Pooled]], bar: float | None, comp
     if bar is None:
         return NOT_RUN
     ok = [p.mean("decision_latency_mean_s") for _, p in points if p.mean_se()[0] >= bar]
-    if ok:
-        return f"{min(ok):.4f}"
+    if ok:  # an incomplete sweep only bounds the minimum: its cheaper points may keep the bar too
+        return f"{min(ok):.4f}" if complete else f"<= {min(ok):.4f} (sweep incomplete)"
     return "-" if complete else NOT_RUN
 
 

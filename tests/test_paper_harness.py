@@ -48,6 +48,11 @@ def test_table_cells_cover_the_protocol(protocol):
     table1 = harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"])
     assert {c.seed for c in table1} == {0, 1}  # two training seeds on the Hopper rows
     assert {c.seed for c in harness.table_cells(harness.load_protocol(), "table2", ["hopper_medium"])} == {0}
+    table4 = [c.name for c in harness.table_cells(harness.load_protocol(), "table4", ["hopper_medium"])]
+    assert table4[:2] == ["diffuser", "tdp"] and len(table4) == 2 + 2 * 4 + 4
+    # the sweeps run cheapest first (K = 20): WS / TWS level 2 and DDIM stride 10 are 2 calls, level 15 is 15
+    assert table4[2:6] == ["warm_start@k=2", "tree_warm_start@k=2", "ddim@stride=10", "ddim@stride=5"]
+    assert table4[-2:] == ["warm_start@k=15", "tree_warm_start@k=15"]
 
 
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):

@@ -149,15 +149,15 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
                     continue
                 out.append(cell("tdp", name, [f"planners.tdp.replan={criterion}"], calibrated=criterion, quantile=q))
         return out
-    if table == "table4":
-        out = [cell("diffuser"), cell("tdp")]
-        for level in spec["warm_start_levels"]:
-            for method in ("warm_start", "tree_warm_start"):
-                out.append(cell("diffuser", f"{method}@k={level}", [f"planners.{method}.warm_start_level={level}"],
-                                planner=method))
-        for stride in spec["ddim_strides"]:
-            out.append(cell("diffuser", f"ddim@stride={stride}", [f"planners.ddim.stride={stride}"], planner="ddim"))
-        return out
+    if table == "table4":  # the sweeps' cells cheapest first: denoising steps per decision, ascending
+        num_steps = _profile(protocol, "cpu")["num_steps"]
+        sweep = [(level, cell("diffuser", f"{method}@k={level}", [f"planners.{method}.warm_start_level={level}"],
+                              planner=method))
+                 for level in spec["warm_start_levels"] for method in ("warm_start", "tree_warm_start")]
+        sweep += [(math.ceil(num_steps / stride), cell("diffuser", f"ddim@stride={stride}",
+                                                        [f"planners.ddim.stride={stride}"], planner="ddim"))
+                  for stride in spec["ddim_strides"]]
+        return [cell("diffuser"), cell("tdp"), *(c for _, c in sorted(sweep, key=lambda item: item[0]))]
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
 
 

@@ -175,3 +175,14 @@ def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):
     runner = harness.Runner(protocol, baseline_overrides=("algo.expectile=5",))  # refused by the recipe
     assert runner.run([bad, data]) == (1, 0, 1)
     assert not bad.path.exists() and data.path.exists()
+
+
+def test_log_axis_figures_draw_a_single_point_and_a_reference_line_alone(tmp_path):
+    def draw(ax, task):  # Fig. 5 with one threshold run; Fig. 3 with only TDP's dashed line
+        if task == "one_point":
+            ax.errorbar([0.037], [79.1], yerr=[8.1])
+        elif task == "line_only":
+            ax.axhline(58.2, linestyle="--")
+
+    path = render._figure(tmp_path / "fig.png", ["one_point", "line_only", "empty"], draw, "ratio", "log")
+    assert path.stat().st_size > 0

@@ -112,7 +112,7 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
         if xscale == "log":  # labels on the decades only: minor labels overlap on a narrow range
             ax.xaxis.set_minor_formatter(NullFormatter())
             lo, hi = ax.dataLim.intervalx
-            if ax.has_data() and hi < 1.5 * lo:  # one x value: a log axis autoscales to nothing visible
+            if 0 < lo <= hi < 1.5 * lo:  # one x value: a log axis autoscales to nothing visible
                 ax.set_xlim(lo / 3, hi * 3)
         ax.set_title(task if ax.has_data() else f"{task} (not run yet)")
         ax.set_xlabel(xlabel)

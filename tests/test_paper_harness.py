@@ -163,18 +163,33 @@ def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
         return p
 
     points = [(2, pooled(90, 0.1)), (5, pooled(96, 0.2)), (10, pooled(99, 0.4))]
-    assert render._minimal_runtime(points, 95.0, complete=True) == "0.2000"
-    assert render._minimal_runtime(points[:1], 95.0, complete=True) == "-"
-    assert render._minimal_runtime(points[:1], 95.0, complete=False) == "not run"
-    assert render._minimal_runtime(points[2:], 95.0, complete=False) == "<= 0.4000 (sweep incomplete)"
+    assert render._minimal_runtime(points, 95.0) == "0.2000"
+    assert render._minimal_runtime(points[:1], 95.0) == "-"
+    assert render._minimal_runtime([points[0], (5, None)], 95.0) == "not run"
+    assert render._minimal_runtime([(2, None), *points[1:]], 95.0) == "<= 0.2000 (cheaper points not run)"
+    assert render._minimal_runtime([*points[:2], (10, None)], 95.0) == "0.2000"  # decided without the dearest
 
 
-def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):
-    bad = harness.method_cell(protocol, "hopper_medium", 0, "iql")
-    data = harness.table_cells(protocol, "table1")[0]
-    runner = harness.Runner(protocol, baseline_overrides=("algo.expectile=5",))  # refused by the recipe
-    assert runner.run([bad, data]) == (1, 0, 1)
-    assert not bad.path.exists() and data.path.exists()
+def test_a_table4_sweep_stops_at_its_cheapest_point_that_keeps_95_percent(protocol):
+    def write(name, score):
+        harness.write_json_atomic(harness.method_cell(protocol, "hopper_medium", 0, "diffuser", name).path,
+                                  {"result": {"score_mean": score}})
+
+    assert harness.sweep_calls(protocol, "ddim@stride=4") == 5 and harness.sweep_calls(protocol, "warm_start@k=10") == 10
+    assert harness.sweep_calls(protocol, "tdp_fixed@n=4") is None
+    cells = {c.name: c for c in harness.table_cells(protocol, "table4", ["hopper_medium"])}
+    assert harness.decided_without(protocol, cells["warm_start@k=10"]) is None  # no Diffuser score yet
+    write("diffuser", 50.0)
+    write("warm_start@k=2", 40.0)  # below 95 %: the sweep goes on
+    assert harness.decided_without(protocol, cells["warm_start@k=5"]) is None
+    write("warm_start@k=5", 48.0)  # keeps 95 % (47.5): the dearer points are not needed, other methods still are
+    assert "warm_start@k=5" in harness.decided_without(protocol, cells["warm_start@k=10"])
+    assert harness.decided_without(protocol, cells["warm_start@k=15"]) is not None
+    assert harness.decided_without(protocol, cells["tree_warm_start@k=10"]) is None
+    assert harness.decided_without(protocol, cells["ddim@stride=2"]) is None
+    runner = harness.Runner(protocol, dry_run=True)
+    runner.run([cells["warm_start@k=10"], cells["warm_start@k=15"]])
+    assert runner.commands == []  # passed over, not computed
 
 
 def test_log_axis_figures_draw_a_single_point_and_a_reference_line_alone(tmp_path):

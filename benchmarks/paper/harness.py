@@ -149,16 +149,48 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
                     continue
                 out.append(cell("tdp", name, [f"planners.tdp.replan={criterion}"], calibrated=criterion, quantile=q))
         return out
-    if table == "table4":  # the sweeps' cells cheapest first: denoising steps per decision, ascending
-        num_steps = _profile(protocol, "cpu")["num_steps"]
-        sweep = [(level, cell("diffuser", f"{method}@k={level}", [f"planners.{method}.warm_start_level={level}"],
-                              planner=method))
+    if table == "table4":  # the sweeps' cells cheapest first: denoising calls per decision, ascending
+        sweep = [cell("diffuser", f"{method}@k={level}", [f"planners.{method}.warm_start_level={level}"], planner=method)
                  for level in spec["warm_start_levels"] for method in ("warm_start", "tree_warm_start")]
-        sweep += [(math.ceil(num_steps / stride), cell("diffuser", f"ddim@stride={stride}",
-                                                        [f"planners.ddim.stride={stride}"], planner="ddim"))
+        sweep += [cell("diffuser", f"ddim@stride={stride}", [f"planners.ddim.stride={stride}"], planner="ddim")
                   for stride in spec["ddim_strides"]]
-        return [cell("diffuser"), cell("tdp"), *(c for _, c in sorted(sweep, key=lambda item: item[0]))]
+        return [cell("diffuser"), cell("tdp"), *sorted(sweep, key=lambda c: sweep_calls(protocol, c.name))]
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
+
+
+TABLE4_SWEEPS = {"warm_start": "k", "tree_warm_start": "k", "ddim": "stride"}  # method -> its swept setting
+
+
+def sweep_calls(protocol: dict, name: str) -> int | None:
+    """Denoising calls per decision of Table 4's sweep point ``name`` (``warm_start@k=5``: 5;
+    ``ddim@stride=4``: ceil(K / 4)); ``None`` for any other cell."""
+    method, _, setting = name.partition("@")
+    if method not in TABLE4_SWEEPS or not setting:
+        return None
+    value = int(setting.split("=")[1])
+    return math.ceil(_profile(protocol, "cpu")["num_steps"] / value) if method == "ddim" else value
+
+
+def decided_without(protocol: dict, cell: Cell) -> str | None:
+    """Why Table 4's sweep point ``cell`` need not run, or ``None``: a point of its method with
+    fewer denoising calls already keeps ``keep`` of Diffuser's score, so the cheapest point
+    that keeps it is found (the sweeps run cheapest first)."""
+    calls = sweep_calls(protocol, cell.name)
+    diffuser = read_cell(method_cell(protocol, cell.task, cell.seed, "diffuser")) if calls is not None else None
+    if diffuser is None:
+        return None
+    keep = protocol["tables"]["table4"]["keep"]
+    bar = keep * diffuser["result"]["score_mean"]
+    method = cell.name.split("@")[0]
+    for other in table_cells(protocol, "table4", [cell.task], [cell.seed]):
+        other_calls = sweep_calls(protocol, other.name)
+        if other.name.split("@")[0] != method or other_calls is None or other_calls >= calls:
+            continue
+        done = read_cell(other)
+        if done is not None and done["result"]["score_mean"] >= bar:
+            return (f"{other.name} ({other_calls} calls) already keeps {keep:.0%} of Diffuser's score "
+                    f"({done['result']['score_mean']:.1f} >= {bar:.1f})")
+    return None
 
 
 def fig3_name(method: str, n: int) -> str:
@@ -235,10 +267,15 @@ class Runner:
         """Compute the missing ``cells`` (dependencies first); returns (computed, skipped, failed).
 
         A cell another process holds is skipped; a cell whose command fails is reported and
-        the run goes on with the next one (nothing is written for it, so a rerun retries it)."""
+        the run goes on with the next one (nothing is written for it, so a rerun retries it).
+        A Table 4 sweep point that a cheaper point has made unnecessary is passed over."""
         computed = skipped = failed = 0
         for cell in cells:
             if cell.path.exists():
+                continue
+            reason = decided_without(self.protocol, cell)
+            if reason is not None:
+                print(f"[paper] {cell.id}: not needed, {reason}")
                 continue
             try:
                 for dep in cell.dependencies():

@@ -10,7 +10,18 @@ import math
 from pathlib import Path
 
 import harness
-from harness import NO_REPLAN, Pooled, fig3_name, fig5_name, load_paper_numbers, paired, pool, table_cells
+from harness import (
+    NO_REPLAN,
+    TABLE4_SWEEPS,
+    Pooled,
+    fig3_name,
+    fig5_name,
+    load_paper_numbers,
+    paired,
+    pool,
+    sweep_calls,
+    table_cells,
+)
 
 NAMES = {
     "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss)", "cql": "CQL (torchrl CQLLoss)",
@@ -92,10 +103,6 @@ def _bars(ax, task: str, methods: list[str], pooled: dict, paper: dict) -> None:
     ax.plot([x for x, v in ref if v is not None], [v for _, v in ref if v is not None], "k_", markersize=14,
             markeredgewidth=2, label="paper (D4RL v2)")
     ax.set_xticks(list(xs), methods, rotation=60, fontsize=8)
-
-
-def _sweep(pooled: dict, task: str, prefix: str, values: list) -> list[tuple[float, Pooled]]:
-    return [(v, pooled[(task, f"{prefix}{v}")]) for v in values if (task, f"{prefix}{v}") in pooled]
 
 
 def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear", width: float = 4.2) -> Path:
@@ -225,27 +232,28 @@ def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
     tasks = tasks or spec["tasks"]
     pooled = pool(table_cells(protocol, "table4", tasks))
     keep = spec["keep"]
-    sweeps = {"warm_start": ("warm_start@k=", spec["warm_start_levels"]),
-              "tree_warm_start": ("tree_warm_start@k=", spec["warm_start_levels"]),
-              "ddim": ("ddim@stride=", spec["ddim_strides"])}
     lines = ["## Table 4: minimal runtime keeping >= 95 % of Diffuser's score", "", DATA_NOTE,
-             "Runtime: mean seconds per decision of the 5-env batch (1 thread). A dash: no sweep point keeps "
-             f"{keep:.0%} of Diffuser's mean score; 'not run': the sweep is incomplete and no point run yet keeps it.", "",
+             "Runtime: mean seconds per decision of the 5-env batch (1 thread) of the cheapest sweep point (fewest "
+             f"denoising calls per decision) that keeps {keep:.0%} of Diffuser's mean score; the sweeps run cheapest "
+             "first and stop there. A dash: no point keeps it; 'not run': no point run yet keeps it and the sweep "
+             "is incomplete.", "",
              "| task | Diffuser score | WS | paper | TWS | paper | DDIM | paper | TDP | paper |", "|---|---|---|---|---|---|---|---|---|---|"]
-    detail = ["", "Sweep points: score ± se, runtime (s).", "", "| task | method | point | score | runtime (s) |",
-              "|---|---|---|---|---|"]
+    detail = ["", "Sweep points run: score ± se, denoising calls per decision, runtime (s).", "",
+              "| task | method | point | calls | score | runtime (s) |", "|---|---|---|---|---|---|"]
     for task in tasks:
         diffuser = pooled.get((task, "diffuser"))
         bar = diffuser.mean_se()[0] * keep if diffuser else None
         cells = []
-        for method, (prefix, values) in sweeps.items():
-            points = _sweep(pooled, task, prefix, values)
-            for v, p in points:
-                detail.append(f"| {task} | {NAMES[method]} | {prefix.split('@')[1]}{v} | {_score(p)} | "
-                              f"{_num(p.mean('decision_latency_mean_s'), '.4f')} |")
-            cells.append(_minimal_runtime(points, bar, complete=len(points) == len(values)))
+        for method in TABLE4_SWEEPS:
+            sweep = [c for c in table_cells(protocol, "table4", [task]) if c.name.split("@")[0] == method]
+            points = [(sweep_calls(protocol, c.name), pooled.get((task, c.name))) for c in sweep]
+            for c, (calls, p) in zip(sweep, points):
+                if p is not None:
+                    detail.append(f"| {task} | {NAMES[method]} | {c.name.split('@')[1]} | {calls} | {_score(p)} | "
+                                  f"{_num(p.mean('decision_latency_mean_s'), '.4f')} |")
+            cells.append(_minimal_runtime(points, bar))
         tdp = pooled.get((task, "tdp"))
-        cells.append(_minimal_runtime([(0, tdp)] if tdp else [], bar, complete=tdp is not None))
+        cells.append(_minimal_runtime([(0, tdp)], bar))
         ref = paper.get(task, {})
         refs = [ref.get(m) for m in ("warm_start", "tree_warm_start", "ddim", "tdp")]
         lines.append(f"| {task} | {_score(diffuser)} | " + " | ".join(
@@ -253,13 +261,16 @@ def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
     return "\n".join(lines + detail)
 
 
-def _minimal_runtime(points: list[tuple[float, Pooled]], bar: float | None, complete: bool) -> str:
+def _minimal_runtime(points: list[tuple[int, Pooled | None]], bar: float | None) -> str:
+    """The runtime of the first point (in ascending cost) that keeps ``bar``: ``points`` are
+    (denoising calls, pooled cell or ``None`` when not run) sorted by calls."""
     if bar is None:
         return NOT_RUN
-    ok = [p.mean("decision_latency_mean_s") for _, p in points if p.mean_se()[0] >= bar]
-    if ok:  # an incomplete sweep only bounds the minimum: its cheaper points may keep the bar too
-        return f"{min(ok):.4f}" if complete else f"<= {min(ok):.4f} (sweep incomplete)"
-    return "-" if complete else NOT_RUN
+    for i, (_, p) in enumerate(points):
+        if p is not None and p.mean_se()[0] >= bar:
+            runtime = f"{p.mean('decision_latency_mean_s'):.4f}"
+            return runtime if all(q is not None for _, q in points[:i]) else f"<= {runtime} (cheaper points not run)"
+    return "-" if all(p is not None for _, p in points) else NOT_RUN
 
 
 RENDERERS = {"table1": render_table1, "fig3": render_fig3, "table2": render_table2, "fig5": render_fig5,

@@ -51,7 +51,8 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
   fig5:                       # value vs state criterion over the calibrated thresholds, and TDP never replanning
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
-  table4:                     # the step-count sweeps of WS, TWS (warm-start level) and DDIM (stride) vs Diffuser
+  table4:                     # the step-count sweeps of WS, TWS (warm-start level) and DDIM (stride) vs Diffuser;
+                              # each runs cheapest first and stops at its first point keeping `keep` of Diffuser's score
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
     warm_start_levels: [2, 5, 10, 15]
     ddim_strides: [2, 4, 5, 10]

@@ -170,6 +170,14 @@ def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
     assert render._minimal_runtime([*points[:2], (10, None)], 95.0) == "0.2000"  # decided without the dearest
 
 
+def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):
+    bad = harness.method_cell(protocol, "hopper_medium", 0, "iql")
+    data = harness.table_cells(protocol, "table1")[0]
+    runner = harness.Runner(protocol, baseline_overrides=("algo.expectile=5",))  # refused by the recipe
+    assert runner.run([bad, data]) == (1, 0, 1)
+    assert not bad.path.exists() and data.path.exists()
+
+
 def test_a_table4_sweep_stops_at_its_cheapest_point_that_keeps_95_percent(protocol):
     def write(name, score):
         harness.write_json_atomic(harness.method_cell(protocol, "hopper_medium", 0, "diffuser", name).path,

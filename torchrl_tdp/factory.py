@@ -86,9 +86,9 @@ def make_planner(
 
     ``reward_scale`` is the factor the value targets were trained with (the dataset's); TDP's
     value criterion applies it to the env's rewards (other planners do not read rewards). With
-    ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed either network a noise-level layout that training never produced. ``overrides`` replace
-    settings of ``planner_cfg``; ``guide`` may be ``None`` (unguided), a mapping or a
-    :class:`GuideConfig`.
+    ``loss_cfg`` (the training's loss settings), the planner is refused if it would feed either
+    network a noise-level layout that training never produced. ``overrides`` replace settings
+    of ``planner_cfg``; ``guide`` may be ``None`` (unguided), a mapping or a :class:`GuideConfig`.
     """
     options = {k: v for k, v in dict(planner_cfg).items() if k not in ("type", "guide")}
     guide_cfg = overrides.pop("guide", planner_cfg.get("guide", {}))

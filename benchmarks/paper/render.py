@@ -243,9 +243,9 @@ def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
     for task in tasks:
         diffuser = pooled.get((task, "diffuser"))
         bar = diffuser.mean_se()[0] * keep if diffuser else None
-        cells = []
+        cells, task_cells = [], table_cells(protocol, "table4", [task])
         for method in TABLE4_SWEEPS:
-            sweep = [c for c in table_cells(protocol, "table4", [task]) if c.name.split("@")[0] == method]
+            sweep = [c for c in task_cells if c.name.split("@")[0] == method]
             points = [(sweep_calls(protocol, c.name), pooled.get((task, c.name))) for c in sweep]
             for c, (calls, p) in zip(sweep, points):
                 if p is not None:

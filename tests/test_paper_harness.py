@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+import torchrl_tdp.zoo
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks" / "paper"))
 
@@ -26,6 +28,7 @@ BASELINE_TINY = ("algo.hidden_sizes=[8,8]", "train.batch_size=8", "train.steps=6
 def protocol(tmp_path, monkeypatch):
     monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(harness, "RUNS", tmp_path / "runs")
+    monkeypatch.setattr(torchrl_tdp.zoo, "ZOO", tmp_path / "no-zoo")  # the committed models are not these tiny ones
     p = copy.deepcopy(harness.load_protocol())
     p["train"]["planner_steps"] = 4
     p["evaluate"].update(episodes=2, num_envs=2)
@@ -118,6 +121,25 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     again = tdp_evaluate(["hopper_medium-cpu-s0", "--cell", "tdp", "--zoo", str(zoo_dir), "--episodes", "2",
                           "--num-envs", "2", "--max-steps", "12"])
     assert again["returns"] == pytest.approx(tdp["result"]["returns"])
+    # a fresh clone (no run dir) evaluates the zoo's model instead of retraining it: the same episodes
+    import shutil
+
+    shutil.rmtree(harness.RUNS / "hopper_medium-cpu-s0")
+    cell = harness.table_cells(protocol, "table1")[-1]
+    cell.path.unlink()
+    runner = harness.Runner(protocol, planner_overrides=PLANNER_TINY, zoo_dir=zoo_dir)
+    assert runner.run([cell]) == (1, 0, 0)
+    assert [Path(c[1]).name for c in runner.commands] == ["evaluate.py"]  # nothing trained
+    assert f"evaluate.checkpoint={slim}" in runner.commands[0]
+    assert harness.read_cell(cell)["result"]["returns"] == pytest.approx(tdp["result"]["returns"])
+    assert harness.update_zoo(protocol, zoo_dir) == ["hopper_medium-cpu-s0"]  # its scores, from the zoo's copy
+    assert slim.stat().st_mtime_ns == written and check_zoo(zoo_dir) == []
+    protocol = {**protocol, "train": {**protocol["train"], "planner_steps": 5}}  # the zoo's copy is too short
+    cell.path.unlink()
+    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir) is None
+    dry = harness.Runner(protocol, planner_overrides=PLANNER_TINY, zoo_dir=zoo_dir, dry_run=True)
+    dry.run([cell])
+    assert [Path(c[1]).name for c in dry.commands] == ["train.py", "evaluate.py"]
     data = bytearray(slim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     slim.write_bytes(bytes(data))

@@ -6,7 +6,8 @@ cell is written at once, atomically, to ``benchmarks/paper/results/cells/<task>/
 (result, command, commit, date), so a killed run resumes at the first missing cell. A cell
 being computed holds a lock file; a second harness process skips it and takes the next one,
 so two processes can share one table. Models are trained (or resumed) on demand in
-``runs/paper/<task>-<profile>-s<seed>``.
+``runs/paper/<task>-<profile>-s<seed>``; one the zoo holds at the protocol's steps is evaluated
+from there instead, unless training it was started here.
 """
 from __future__ import annotations
 
@@ -257,10 +258,12 @@ class Runner:
     """Runs cells: trains what is missing, evaluates, writes each result as it exists."""
 
     def __init__(self, protocol: dict, python: str = sys.executable, dry_run: bool = False,
-                 planner_overrides: tuple[str, ...] = (), baseline_overrides: tuple[str, ...] = ()):
+                 planner_overrides: tuple[str, ...] = (), baseline_overrides: tuple[str, ...] = (),
+                 zoo_dir: Path | None = None):
         self.protocol, self.python, self.dry_run = protocol, python, dry_run
         self.planner_overrides = tuple(planner_overrides)  # e.g. tiny models in tests
         self.baseline_overrides = tuple(baseline_overrides)
+        self.zoo_dir = zoo_dir
         self.commands: list[list[str]] = []
 
     def run(self, cells: list[Cell]) -> tuple[int, int, int]:
@@ -347,8 +350,13 @@ class Runner:
     def model_dir(cell: Cell) -> Path:
         return RUNS / f"{cell.task}-{cell.profile}-s{cell.seed}"
 
-    def _ensure_model(self, cell: Cell, common: list[str]) -> list[str]:
-        """Train (or resume) the cell's model to ``train.planner_steps``; ``[]`` when it is there."""
+    def _model(self, cell: Cell, common: list[str]) -> tuple[list[str], list[str]]:
+        """The cell's model: (the evaluate override naming its checkpoint, the training command run).
+
+        A model started here (its run dir has a checkpoint) is trained or resumed to
+        ``train.planner_steps``. One never started here is taken from the zoo when the zoo has it
+        at those steps (checked against the manifest), so a fresh clone evaluates the committed
+        models without retraining them; otherwise it is trained."""
         from torchrl_tdp.checkpoint import load_checkpoint
         from torchrl_tdp.runs import RunLock
 
@@ -356,15 +364,19 @@ class Runner:
         if RunLock.holder(run_dir) is not None:
             raise _Busy(f"model {run_dir.name}")
         ckpt = run_dir / "checkpoint.pt"
-        if ckpt.exists() and load_checkpoint(ckpt)["step"] >= steps:
-            return []
-        return self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}", f"train.steps={steps}",
-                           f"train.threads={self.protocol['train']['threads']}"])
+        if not ckpt.exists():
+            zoo = zoo_model(run_dir.name, steps, self.zoo_dir)
+            if zoo is not None:
+                return [f"evaluate.checkpoint={self._rel(zoo)}"], []
+        elif load_checkpoint(ckpt)["step"] >= steps:
+            return [], []
+        return [], [self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}",
+                                f"train.steps={steps}", f"train.threads={self.protocol['train']['threads']}"])]
 
     def _planner(self, cell: Cell) -> tuple[dict, list[str]]:
         run_dir = self.model_dir(cell)
         common = [f"task={cell.task}", f"profile={cell.profile}", f"run_dir={self._rel(run_dir)}", *self.planner_overrides]
-        train = self._ensure_model(cell, common)
+        checkpoint, train = self._model(cell, common)
         out_dir = RUNS / "eval" / cell.task / f"s{cell.seed}" / cell.name.replace("@", "_").replace("=", "")  # hydra-safe
         if cell.calibrate is not None:
             cal = self.protocol["calibration"]
@@ -379,8 +391,8 @@ class Runner:
             "sota-implementations/tdp/evaluate.py", *common, f"seed={seed}", f"evaluate.planners=[{cell.planner}]",
             f"evaluate.episodes={episodes}", f"evaluate.num_envs={self.protocol['evaluate']['num_envs']}",
             "evaluate.planner_episodes={}", f"evaluate.out_dir={self._rel(out_dir)}",
-            f"train.threads={self.protocol['evaluate']['threads']}", *overrides])
-        return self._read_eval(out_dir / "results.json", cell.planner), [c for c in (train, evaluate) if c]
+            f"train.threads={self.protocol['evaluate']['threads']}", *checkpoint, *overrides])
+        return self._read_eval(out_dir / "results.json", cell.planner), [*train, evaluate]
 
     def threshold(self, cell: Cell) -> float:
         """The calibrated threshold of ``cell``: its criterion's ``quantile`` on the calibration run."""
@@ -487,6 +499,16 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
     return out
 
 
+def zoo_model(name: str, steps: int, zoo_dir: Path | None = None) -> Path | None:
+    """The zoo's checkpoint of model ``name`` when it was trained for at least ``steps``, else None."""
+    from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
+
+    entry = read_manifest(zoo_dir or ZOO)["models"].get(name)
+    if entry is None or entry["steps"] < steps:
+        return None
+    return zoo_checkpoint(name, zoo_dir or ZOO)
+
+
 def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
     """Add every model that produced a finished planner cell to the zoo, with the scores of its
     cells; returns the names added or refreshed."""
@@ -510,6 +532,10 @@ def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
         steps = {s["checkpoint_step"] for s in cell_scores.values()}
         if len(steps) != 1:
             raise ValueError(f"the cells of {run_dir.name} were evaluated at different steps {sorted(steps)}")
-        add_to_zoo(run_dir / "checkpoint.pt", run_dir.name, {"scores": cell_scores}, zoo_dir or ZOO)
+        trained = run_dir / "checkpoint.pt"
+        source = trained if trained.exists() else zoo_model(run_dir.name, steps.pop(), zoo_dir)  # evaluated from the zoo
+        if source is None:
+            raise FileNotFoundError(f"the model behind the cells of {run_dir.name} is neither in {trained} nor in the zoo")
+        add_to_zoo(source, run_dir.name, {"scores": cell_scores}, zoo_dir or ZOO)
         added.append(run_dir.name)
     return added

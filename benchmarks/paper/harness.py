@@ -12,6 +12,7 @@ from there instead, unless training it was started here.
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import math
 import os
@@ -137,7 +138,7 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
                             calibrated=None, quantile=None))
         return out
     if table == "table2":
-        num_candidates = _profile(protocol, "cpu")["num_candidates"]
+        num_candidates = _profile("cpu")["num_candidates"]
         return [cell("tdp"), cell("tdp", "tdp_all", [f"planners.tdp.top_m={num_candidates}"]),
                 cell("tdp", "tdp_best", ["planners.tdp.top_m=1"])]
     if table == "fig5":  # the control: refinement only, the plan of each episode's first step never replaced
@@ -169,7 +170,7 @@ def sweep_calls(protocol: dict, name: str) -> int | None:
     if method not in TABLE4_SWEEPS or not setting:
         return None
     value = int(setting.split("=")[1])
-    return math.ceil(_profile(protocol, "cpu")["num_steps"] / value) if method == "ddim" else value
+    return math.ceil(_profile("cpu")["num_steps"] / value) if method == "ddim" else value
 
 
 def decided_without(protocol: dict, cell: Cell) -> str | None:
@@ -209,7 +210,9 @@ def fig5_name(protocol: dict, criterion: str, q: float) -> str:
     return "tdp" if criterion == "value" and q == main else f"tdp_{criterion}@q={q}"
 
 
-def _profile(protocol: dict, name: str) -> dict:
+@functools.lru_cache(maxsize=None)
+def _profile(name: str) -> dict:
+    """``configs/profile/<name>.yaml``, read once per process."""
     return yaml.safe_load((ROOT / "configs" / "profile" / f"{name}.yaml").read_text())
 
 

@@ -231,3 +231,20 @@ def test_log_axis_figures_draw_a_single_point_and_a_reference_line_alone(tmp_pat
 
     path = render._figure(tmp_path / "fig.png", ["one_point", "line_only", "empty"], draw, "ratio", "log")
     assert path.stat().st_size > 0
+
+
+def test_a_sweep_figure_labels_its_x_values_on_every_panel_alike(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    panels = []
+    monkeypatch.setattr(plt.Figure, "savefig", lambda fig, *a, **k: panels.extend(fig.axes))
+
+    def draw(ax, task):
+        if task == "two_points":
+            ax.errorbar([1, 2], [51.0, 58.9], yerr=[11.6, 7.3])
+
+    render._figure(tmp_path / "fig.png", ["two_points", "empty"], draw, "n", "log", xticks=[1, 2, 4, 8, 16, 32])
+    assert len(panels) == 2
+    for ax in panels:  # the whole sweep's range, with n itself as the labels, even where only n = 1, 2 ran
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["1", "2", "4", "8", "16", "32"]
+        assert ax.get_xlim()[0] < 1 and ax.get_xlim()[1] > 32

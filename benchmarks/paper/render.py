@@ -105,7 +105,10 @@ def _bars(ax, task: str, methods: list[str], pooled: dict, paper: dict) -> None:
     ax.set_xticks(list(xs), methods, rotation=60, fontsize=8)
 
 
-def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear", width: float = 4.2) -> Path:
+def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "linear", width: float = 4.2,
+            xticks: list[float] | None = None) -> Path:
+    """One panel per task, drawn by ``draw(ax, task)``; ``xticks``: the sweep's x values, labelled,
+    spanning every panel alike (else the axis fits the data)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -116,7 +119,12 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
     for ax, task in zip(axes[0], tasks):
         ax.set_xscale(xscale)
         draw(ax, task)
-        if xscale == "log":  # labels on the decades only: minor labels overlap on a narrow range
+        if xticks is not None:
+            ax.set_xticks(xticks, [f"{x:g}" for x in xticks])
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            if xscale == "log":
+                ax.set_xlim(min(xticks) / 1.5, max(xticks) * 1.5)
+        elif xscale == "log":  # labels on the decades only: minor labels overlap on a narrow range
             ax.xaxis.set_minor_formatter(NullFormatter())
             lo, hi = ax.dataLim.intervalx
             if 0 < lo <= hi < 1.5 * lo:  # one x value: a log axis autoscales to nothing visible
@@ -157,14 +165,15 @@ def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
         if (task, "tdp") in pooled:
             ax.axhline(pooled[(task, "tdp")].mean_se()[0], linestyle="--", color="k", label="TDP automatic")
 
-    return "\n".join(lines + _figure_lines("fig3.png", "Fig. 3", tasks, pooled, draw, "replanning interval n"))
+    return "\n".join(lines + _figure_lines("fig3.png", "Fig. 3", tasks, pooled, draw, "replanning interval n", ns))
 
 
-def _figure_lines(file: str, title: str, tasks: list[str], pooled: dict, draw, xlabel: str) -> list[str]:
+def _figure_lines(file: str, title: str, tasks: list[str], pooled: dict, draw, xlabel: str,
+                  xticks: list[float] | None = None) -> list[str]:
     """A sweep's log-x figure (one panel per task) and its markdown link, once any of its cells exist."""
     if not any(task in tasks for task, _ in pooled):
         return []
-    path = _figure(harness.RESULTS / file, tasks, draw, xlabel, "log")
+    path = _figure(harness.RESULTS / file, tasks, draw, xlabel, "log", xticks=xticks)
     return ["", f"![{title}]({path.name})"]
 
 

@@ -241,7 +241,7 @@ def test_a_sweep_figure_labels_its_x_values_on_every_panel_alike(tmp_path, monke
 
     def draw(ax, task):
         if task == "two_points":
-            ax.errorbar([1, 2], [51.0, 58.9], yerr=[11.6, 7.3])
+            ax.errorbar([1, 2], [51.0, 58.9], yerr=[11.6, 7.3], label="Diffuser")
 
     render._figure(tmp_path / "fig.png", ["two_points", "empty"], draw, "n", "log", xticks=[1, 2, 4, 8, 16, 32])
     assert len(panels) == 2

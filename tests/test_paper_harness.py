@@ -1,6 +1,7 @@
 """The paper reproduction harness (benchmarks/paper): cells, resume, calibration, rendering."""
 import copy
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -122,8 +123,6 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
                           "--num-envs", "2", "--max-steps", "12"])
     assert again["returns"] == pytest.approx(tdp["result"]["returns"])
     # a fresh clone (no run dir) evaluates the zoo's model instead of retraining it: the same episodes
-    import shutil
-
     shutil.rmtree(harness.RUNS / "hopper_medium-cpu-s0")
     cell = harness.table_cells(protocol, "table1")[-1]
     cell.path.unlink()

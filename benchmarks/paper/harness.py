@@ -506,10 +506,11 @@ def zoo_model(name: str, steps: int, zoo_dir: Path | None = None) -> Path | None
     """The zoo's checkpoint of model ``name`` when it was trained for at least ``steps``, else None."""
     from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
 
-    entry = read_manifest(zoo_dir or ZOO)["models"].get(name)
+    zoo_dir = zoo_dir or ZOO
+    entry = read_manifest(zoo_dir)["models"].get(name)
     if entry is None or entry["steps"] < steps:
         return None
-    return zoo_checkpoint(name, zoo_dir or ZOO)
+    return zoo_checkpoint(name, zoo_dir)
 
 
 def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:

@@ -119,13 +119,13 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
     for ax, task in zip(axes[0], tasks):
         ax.set_xscale(xscale)
         draw(ax, task)
+        if xscale == "log":  # no minor labels: they overlap on a narrow range
+            ax.xaxis.set_minor_formatter(NullFormatter())
         if xticks is not None:
             ax.set_xticks(xticks, [f"{x:g}" for x in xticks])
-            ax.xaxis.set_minor_formatter(NullFormatter())
             if xscale == "log":
                 ax.set_xlim(min(xticks) / 1.5, max(xticks) * 1.5)
-        elif xscale == "log":  # labels on the decades only: minor labels overlap on a narrow range
-            ax.xaxis.set_minor_formatter(NullFormatter())
+        elif xscale == "log":
             lo, hi = ax.dataLim.intervalx
             if 0 < lo <= hi < 1.5 * lo:  # one x value: a log axis autoscales to nothing visible
                 ax.set_xlim(lo / 3, hi * 3)

@@ -31,7 +31,7 @@ def protocol(tmp_path, monkeypatch):
     monkeypatch.setattr(harness, "RUNS", tmp_path / "runs")
     monkeypatch.setattr(torchrl_tdp.zoo, "ZOO", tmp_path / "no-zoo")  # the committed models are not these tiny ones
     p = copy.deepcopy(harness.load_protocol())
-    p["train"]["planner_steps"] = 4
+    p["train"]["planner_steps"] = {"default": 4}
     p["evaluate"].update(episodes=2, num_envs=2)
     p["calibration"]["episodes"] = 2
     p["tables"]["table1"].update(tasks=["hopper_medium"], methods=["data", "bc", "tdp"])
@@ -57,6 +57,14 @@ def test_table_cells_cover_the_protocol(protocol):
     # the sweeps run cheapest first (K = 20): WS / TWS level 2 and DDIM stride 10 are 2 calls, level 15 is 15
     assert table4[2:6] == ["warm_start@k=2", "tree_warm_start@k=2", "ddim@stride=10", "ddim@stride=5"]
     assert table4[-2:] == ["warm_start@k=15", "tree_warm_start@k=15"]
+    longer = copy.deepcopy(harness.load_protocol())
+    longer["train"]["planner_steps"]["walker2d_medium"] = 90000
+    steps = {(c.task, c.algo is None): c.steps for c in harness.table_cells(longer, "table1",
+                                                                           ["hopper_medium", "walker2d_medium"])}
+    assert steps == {("hopper_medium", True): 40000, ("walker2d_medium", True): 90000,
+                     ("hopper_medium", False): None, ("walker2d_medium", False): None}  # baselines: their own steps
+    calibration = next(c for c in harness.table_cells(longer, "table1", ["walker2d_medium"]) if c.name == "tdp")
+    assert calibration.dependencies()[0].steps == 90000
 
 
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
@@ -83,6 +91,9 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     # a second run finds every cell done and runs nothing
     again = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     assert again.run(cells) == (0, 0, 0) and again.commands == []
+    shorter = {**protocol, "train": {**protocol["train"], "planner_steps": {"default": 3}}}
+    with pytest.raises(ValueError, match="trained for 4 steps, more than the protocol's 3"):
+        harness.Runner(shorter, planner_overrides=PLANNER_TINY).run(harness.table_cells(shorter, "table1")[-1:])
     text = render.render_table1(protocol)
     row = next(line for line in text.splitlines() if line.startswith("| TDP |"))
     assert f"{tdp['result']['score_mean']:.1f} ± " in row and row.rstrip().endswith("| 74.0 |")  # the paper's beside ours
@@ -133,12 +144,16 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     assert harness.read_cell(cell)["result"]["returns"] == pytest.approx(tdp["result"]["returns"])
     assert harness.update_zoo(protocol, zoo_dir) == ["hopper_medium-cpu-s0"]  # its scores, from the zoo's copy
     assert slim.stat().st_mtime_ns == written and check_zoo(zoo_dir) == []
-    protocol = {**protocol, "train": {**protocol["train"], "planner_steps": 5}}  # the zoo's copy is too short
-    cell.path.unlink()
-    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir) is None
+    protocol = {**protocol, "train": {**protocol["train"], "planner_steps": {"default": 5}}}  # trained longer now
+    longer = harness.table_cells(protocol, "table1")[-1]
+    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir) is None  # the zoo's copy is too short
+    assert harness.read_cell(longer) is None and longer.path.exists()  # the 4-step cell is stale: not shown
+    row = next(line for line in render.render_table1(protocol).splitlines() if line.startswith("| TDP |"))
+    assert row.startswith(f"| TDP | {render.NOT_RUN} |")
     dry = harness.Runner(protocol, planner_overrides=PLANNER_TINY, zoo_dir=zoo_dir, dry_run=True)
-    dry.run([cell])
-    assert [Path(c[1]).name for c in dry.commands] == ["train.py", "evaluate.py"]
+    assert dry.run([longer]) == (1, 0, 0)  # but replaced: the model is trained to 5 steps and evaluated again,
+    assert [Path(c[1]).name for c in dry.commands] == ["train.py", "evaluate.py"] * 2  # its stale calibration too
+    assert "train.steps=5" in dry.commands[0]
     data = bytearray(slim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     slim.write_bytes(bytes(data))

@@ -3,7 +3,9 @@
 A cell is one evaluated number: a method (a planner on a trained model, a torchrl baseline, or
 the dataset itself) on one task and training seed, possibly with a sweep value. Each finished
 cell is written at once, atomically, to ``benchmarks/paper/results/cells/<task>/s<seed>/<name>.json``
-(result, command, commit, date), so a killed run resumes at the first missing cell. A cell
+(result, command, commit, date), so a killed run resumes at the first missing cell. A planner
+cell records its model's training steps; once the protocol trains that task's models longer, the
+cell is stale: it is not shown and the next run replaces it. A cell
 being computed holds a lock file; a second harness process skips it and takes the next one,
 so two processes can share one table. Models are trained (or resumed) on demand in
 ``runs/paper/<task>-<profile>-s<seed>``; one the zoo holds at the protocol's steps is evaluated
@@ -59,6 +61,7 @@ class Cell:
     (``task``, ``profile``, ``seed``) with hydra ``overrides``; ``calibrated``: the criterion whose
     calibrated threshold it gets (``quantile``: which one). ``algo``: a torchrl baseline.
     ``data``: the dataset's own returns. ``calibrate``: a calibration run of that criterion.
+    ``steps``: the training steps a planner cell's model must have (``None``: any).
     """
 
     task: str
@@ -72,6 +75,7 @@ class Cell:
     algo: str | None = None
     data: bool = False
     calibrate: str | None = None
+    steps: int | None = None
 
     @property
     def id(self) -> str:
@@ -84,11 +88,18 @@ class Cell:
     def dependencies(self) -> list[Cell]:
         if self.calibrated is None:
             return []
-        return [calibration_cell(self.task, self.seed, self.profile, self.calibrated)]
+        return [calibration_cell(self.task, self.seed, self.profile, self.calibrated, self.steps)]
 
 
-def calibration_cell(task: str, seed: int, profile: str, criterion: str) -> Cell:
-    return Cell(task, seed, f"calibration-{profile}-{criterion}", profile=profile, planner="tdp", calibrate=criterion)
+def calibration_cell(task: str, seed: int, profile: str, criterion: str, steps: int | None = None) -> Cell:
+    return Cell(task, seed, f"calibration-{profile}-{criterion}", profile=profile, planner="tdp", calibrate=criterion,
+                steps=steps)
+
+
+def planner_steps(protocol: dict, task: str) -> int:
+    """The training steps of ``task``'s planner models: ``train.planner_steps[task]``, else its ``default``."""
+    steps = protocol["train"]["planner_steps"]
+    return int(steps.get(task, steps["default"]))
 
 
 def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | None = None,
@@ -97,7 +108,8 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
     spec = protocol["methods"][method]
     cell = Cell(task, seed, name or method, profile=spec.get("profile"), planner=spec.get("planner"),
                 calibrated=spec.get("calibrated"), algo=spec.get("algo"), data=bool(spec.get("data")),
-                quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None)
+                quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None,
+                steps=planner_steps(protocol, task) if spec.get("profile") else None)
     fields = {**asdict(cell), "overrides": tuple(overrides), **changes}
     return Cell(**fields)
 
@@ -216,8 +228,20 @@ def _profile(name: str) -> dict:
     return yaml.safe_load((ROOT / "configs" / "profile" / f"{name}.yaml").read_text())
 
 
-def read_cell(cell: Cell) -> dict | None:
+def _stored(cell: Cell) -> dict | None:
     return json.loads(cell.path.read_text()) if cell.path.exists() else None
+
+
+def stale_steps(cell: Cell, payload: dict) -> int | None:
+    """The training steps of the model behind a stored planner cell when they are not ``cell.steps``."""
+    step = payload["result"].get("checkpoint_step")
+    return step if cell.steps is not None and step != cell.steps else None
+
+
+def read_cell(cell: Cell) -> dict | None:
+    """The stored result of ``cell``; ``None`` when it is missing or stale."""
+    payload = _stored(cell)
+    return None if payload is None or stale_steps(cell, payload) is not None else payload
 
 
 def commit() -> str:
@@ -277,7 +301,7 @@ class Runner:
         A Table 4 sweep point that a cheaper point has made unnecessary is passed over."""
         computed = skipped = failed = 0
         for cell in cells:
-            if cell.path.exists():
+            if read_cell(cell) is not None:
                 continue
             reason = decided_without(self.protocol, cell)
             if reason is not None:
@@ -285,7 +309,7 @@ class Runner:
                 continue
             try:
                 for dep in cell.dependencies():
-                    if not dep.path.exists() and not self._compute(dep):
+                    if read_cell(dep) is None and not self._compute(dep):
                         raise _Busy(dep.id)
                 if self._compute(cell):
                     computed += 1
@@ -303,8 +327,13 @@ class Runner:
         with CellLock(cell) as lock:
             if lock.taken:
                 return False
-            if cell.path.exists():  # finished by another process meanwhile
-                return True
+            stored = _stored(cell)
+            if stored is not None:
+                stale = stale_steps(cell, stored)
+                if stale is None:  # finished by another process meanwhile
+                    return True
+                print(f"[paper] {cell.id}: replacing its result, evaluated on a model of {stale} steps "
+                      f"(the protocol trains {cell.steps})")
             start, code = time.perf_counter(), commit()  # the code the cell runs with, not the code at its end
             print(f"[paper] {cell.id} ...")
             result, commands = self._result(cell)
@@ -357,13 +386,13 @@ class Runner:
         """The cell's model: (the evaluate override naming its checkpoint, the training command run).
 
         A model started here (its run dir has a checkpoint) is trained or resumed to
-        ``train.planner_steps``. One never started here is taken from the zoo when the zoo has it
+        the task's ``train.planner_steps``. One never started here is taken from the zoo when the zoo has it
         at those steps (checked against the manifest), so a fresh clone evaluates the committed
         models without retraining them; otherwise it is trained."""
         from torchrl_tdp.checkpoint import load_checkpoint
         from torchrl_tdp.runs import RunLock
 
-        run_dir, steps = self.model_dir(cell), self.protocol["train"]["planner_steps"]
+        run_dir, steps = self.model_dir(cell), cell.steps
         if RunLock.holder(run_dir) is not None:
             raise _Busy(f"model {run_dir.name}")
         ckpt = run_dir / "checkpoint.pt"
@@ -371,7 +400,10 @@ class Runner:
             zoo = zoo_model(run_dir.name, steps, self.zoo_dir)
             if zoo is not None:
                 return [f"evaluate.checkpoint={self._rel(zoo)}"], []
-        elif load_checkpoint(ckpt)["step"] >= steps:
+        elif (trained := load_checkpoint(ckpt)["step"]) > steps:
+            raise ValueError(f"{ckpt} was trained for {trained} steps, more than the protocol's {steps} for "
+                             f"{cell.task}: its cells would be stale; move it away or raise train.planner_steps")
+        elif trained == steps:
             return [], []
         return [], [self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}",
                                 f"train.steps={steps}", f"train.threads={self.protocol['train']['threads']}"])]
@@ -399,9 +431,9 @@ class Runner:
 
     def threshold(self, cell: Cell) -> float:
         """The calibrated threshold of ``cell``: its criterion's ``quantile`` on the calibration run."""
-        if self.dry_run and not cell.dependencies()[0].path.exists():
-            return math.nan
         calibration = read_cell(cell.dependencies()[0])
+        if self.dry_run and calibration is None:
+            return math.nan
         quantiles = calibration["result"].get("criterion_quantiles")
         if not quantiles:
             raise ValueError(f"calibration {cell.dependencies()[0].id} recorded no criterion values")
@@ -503,12 +535,12 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
 
 
 def zoo_model(name: str, steps: int, zoo_dir: Path | None = None) -> Path | None:
-    """The zoo's checkpoint of model ``name`` when it was trained for at least ``steps``, else None."""
+    """The zoo's checkpoint of model ``name`` when it was trained for exactly ``steps``, else None."""
     from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
 
     zoo_dir = zoo_dir or ZOO
     entry = read_manifest(zoo_dir)["models"].get(name)
-    if entry is None or entry["steps"] < steps:
+    if entry is None or entry["steps"] != steps:
         return None
     return zoo_checkpoint(name, zoo_dir)
 

@@ -3,7 +3,9 @@
 # Run: python benchmarks/paper/run.py <table1|fig3|table2|fig5|table4|all> [--tasks ...] [--seeds ...]
 
 train:
-  planner_steps: 40000        # the cpu profiles (0.25M-parameter U-Net, H = K = 20), 1 thread each
+  planner_steps:              # per task (default: the rest); the cpu profiles (0.25M-parameter U-Net,
+    default: 40000            # H = K = 20), 1 thread each. A task's cells evaluated on a model of other
+                              # steps are stale: not shown, and replaced by the next run
   threads: 1                  # two 1-thread jobs side by side on the 2-core machine
 evaluate:
   episodes: 15                # 3 rounds of 5 batched envs: 3 evaluation seeds (seed + 1000 r, r = 0, 1, 2)

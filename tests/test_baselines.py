@@ -108,3 +108,38 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
 def test_bad_settings_are_refused_by_name(override, message):
     with pytest.raises(ValueError, match=message):
         _utils().validate_config(_cfg("algo=iql", override))
+
+
+@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc"])
+def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hopper_data, algo):
+    """The recipe sums the loss terms into one backward (torchrl's recipes step each part after
+    its own): that is only the same update if no term reaches another part's parameters, e.g.
+    CQL's penalty or the Q loss the actor through the sampled actions."""
+    utils = _utils()
+    from torchrl_tdp.data import load_offline_data
+
+    cfg = _cfg(f"algo={algo}", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    data = load_offline_data(cfg.dataset.spec)
+    loc, scale = utils.observation_stats(data)
+    buffer = utils.make_replay_buffer(data, 32, loc, scale, utils.reward_scale(cfg, data))
+    spec = utils.make_eval_env(data, 1, loc, scale).action_spec_unbatched
+    models = utils.make_models(cfg, data.obs_dim, spec)
+    loss, _ = utils.make_loss(cfg, models, spec)
+    torch.manual_seed(0)
+    step = max(cfg.algo.get("bc_steps", 0) + 1, cfg.algo.get("policy_update_delay", 1))  # the actor's own objective
+    terms = {k: v for k, v in utils.loss_terms(cfg, loss, buffer.sample(), step).items() if k.startswith("loss_")}
+    assert "loss_actor" in terms and len(terms) > 1
+    actor = list(loss.actor_network_params.flatten_keys().values())
+    critic = list(loss.qvalue_network_params.flatten_keys().values())
+    if algo == "iql":
+        critic += list(loss.value_network_params.flatten_keys().values())
+
+    def grads(total, params):
+        return torch.autograd.grad(total, [p for p in params if p.requires_grad], retain_graph=True, allow_unused=True)
+
+    summed = sum(terms.values())
+    others = sum(v for k, v in terms.items() if k != "loss_actor")
+    for full, own in zip(grads(summed, actor), grads(terms["loss_actor"], actor)):
+        torch.testing.assert_close(full, own)
+    for full, own in zip(grads(summed, critic), grads(others, critic)):
+        torch.testing.assert_close(full, own)

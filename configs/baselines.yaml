@@ -22,6 +22,8 @@ train:
   resume: true
   allow_other_dataset: false
   threads: 1
+  eval_every: 0          # >0: a learning-curve point every N steps (train.eval_episodes episodes, logged under
+  eval_episodes: 5       # eval/; seeded seed + 100000, apart from the final evaluation's episodes)
 
 evaluate:
   episodes: 15           # 3 rounds of 5 envs: 3 evaluation seeds (seed + 1000 r), as the planners' evaluation

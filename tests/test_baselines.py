@@ -48,6 +48,15 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc"))
 
 
+def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, tmp_path):
+    curve = _run(tmp_path / "curve", "cql", "train.steps=12", "train.eval_every=5", "train.eval_episodes=1")
+    steps = [int(line.split(",")[0]) for line in next(curve.glob("csv/*/scalars/eval/return_mean.csv")).read_text().split()]
+    assert steps == [5, 10, 12]  # two curve points, then the final evaluation
+    plain = _run(tmp_path / "plain", "cql", "train.steps=12")
+    trained = [torch.load(run / "checkpoint.pt", weights_only=True)["models"] for run in (curve, plain)]
+    torch.testing.assert_close(trained[0], trained[1])  # the curve's episodes leave CQL's sampling noise alone
+
+
 def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hopper_data, tmp_path):
     run_dir = _run(tmp_path, "bc", "train.steps=10")
     _run(tmp_path, "bc", "train.steps=20")

@@ -188,10 +188,13 @@ def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
     assert int(steps[0]) == 8 and set(steps.tolist()) <= {2, 8, 10}
 
 
-def test_quick_evaluation_during_training(maze_data, tmp_path, capsys):
-    train_recipe.train(config(tmp_path, "train.steps=3", "train.eval_every=3", "train.eval_episodes=1",
-                              "evaluate.max_steps=6"))
-    assert "[train] step 3: TDP return" in capsys.readouterr().out
+def test_quick_evaluation_during_training_leaves_the_training_as_it_was(maze_data, tmp_path, capsys):
+    checked = train_recipe.train(config(tmp_path / "checked", "train.steps=4", "train.checkpoint_every=2",
+                                        "train.eval_every=2", "train.eval_episodes=1", "evaluate.max_steps=6"))
+    assert "[train] step 2: TDP return" in capsys.readouterr().out  # between training steps 2 and 3
+    plain = train_recipe.train(config(tmp_path / "plain", "train.steps=4", "train.checkpoint_every=2"))
+    for key, value in load_checkpoint(plain)["models"].items():  # its episodes' seeding is not the training's
+        torch.testing.assert_close(load_checkpoint(checked)["models"][key], value)
 
 
 def test_diverged_run_stops_and_keeps_the_last_good_checkpoint(maze_data, tmp_path):

@@ -10,7 +10,8 @@ Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
 ``train.checkpoint_every`` steps and a run started again resumes; a finished run only evaluates.
 The evaluation (``<evaluate.out_dir>/results.json``, the same format and evaluation seeds as the
 planners' ``evaluate.py``) runs the actor's deterministic action on ``evaluate.num_envs``
-batched envs until ``evaluate.episodes`` episodes.
+batched envs until ``evaluate.episodes`` episodes; ``train.eval_every`` adds a learning curve
+(``eval/score_mean`` every N steps on episodes of their own seeds).
 """
 from __future__ import annotations
 
@@ -47,6 +48,8 @@ from torchrl_tdp.data import load_offline_data  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
 from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything  # noqa: E402
+
+LEARNING_CURVE_SEED_OFFSET = 100_000  # the curve's episodes share no seed with the final evaluation's
 
 
 def train(cfg: DictConfig) -> dict:
@@ -150,6 +153,17 @@ def _train(cfg: DictConfig) -> dict:
                     logger.log_scalar(f"train/{key}", value, step=step)
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
+        if cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < cfg.train.steps:
+            with torch.random.fork_rng():  # the training's random stream stays as without the curve
+                point = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device,
+                                 episodes=cfg.train.eval_episodes, seed=cfg.seed + LEARNING_CURVE_SEED_OFFSET)
+            loss.actor_network.train()
+            if logger is not None:
+                for key in ("score_mean", "return_mean"):
+                    if key in point:
+                        logger.log_scalar(f"eval/{key}", point[key], step=step)
+            bar.write(f"[baselines] step {step}: return {point['return_mean']:.1f}"
+                      + (f", score {point['score_mean']:.1f}" if "score_mean" in point else ""))
         bar.update(1)
     bar.close()
     result = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
@@ -166,15 +180,19 @@ def _train(cfg: DictConfig) -> dict:
     return result
 
 
-def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device) -> dict:
-    """The actor's deterministic action on the dataset's env (the planners' evaluation seeds)."""
+def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device, episodes: int | None = None,
+             seed: int | None = None) -> dict:
+    """The actor's deterministic action on the dataset's env: ``evaluate.episodes`` episodes on the
+    planners' evaluation seeds, unless ``episodes`` / ``seed`` say otherwise."""
+    episodes = episodes or cfg.evaluate.episodes
+    seed = cfg.seed if seed is None else seed
     max_steps = cfg.evaluate.max_steps or (data.eval_env_spec or {}).get("max_episode_steps") or 1000
-    num_envs = min(cfg.evaluate.num_envs, cfg.evaluate.episodes)
+    num_envs = min(cfg.evaluate.num_envs, episodes)
     env = make_eval_env(data, num_envs, obs_loc, obs_scale, max_steps=max_steps)
     ref = (data.ref_min_score, data.ref_max_score) if data.ref_min_score is not None else None
     actor.eval()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        result = evaluate_planner(env, actor.to(device), cfg.evaluate.episodes, max_steps, ref, seed=cfg.seed,
+        result = evaluate_planner(env, actor.to(device), episodes, max_steps, ref, seed=seed,
                                   progress=f"evaluate {cfg.algo.name}")
     env.close()
     return {**result, "max_steps": max_steps}

@@ -27,7 +27,8 @@ ACTORS = {"iql": "tanh_normal", "cql": "tanh_normal", "td3bc": "deterministic", 
 
 COMMON_RULES = {
     "train.steps": integer(1), "train.batch_size": integer(1), "train.log_every": integer(1),
-    "train.checkpoint_every": integer(1), "train.threads": integer(1),
+    "train.checkpoint_every": integer(1), "train.threads": integer(1), "train.eval_every": integer(0),
+    "train.eval_episodes": integer(1),
     "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
 }
 CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": number(0, 1, low_open=True),

@@ -221,7 +221,8 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
         if main_rank and cfg.train.eval_every and step % cfg.train.eval_every == 0:
-            quick_evaluation(cfg, ckpt_path if ckpt_path.exists() else None, logger, step)
+            with torch.random.fork_rng():  # building and running the planner leave the training's random stream
+                quick_evaluation(cfg, ckpt_path if ckpt_path.exists() else None, logger, step)
         bar.update(1)
     bar.close()
     close_logger(logger)

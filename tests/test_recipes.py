@@ -79,6 +79,10 @@ def test_failed_write_keeps_previous_checkpoint(tmp_path, monkeypatch):
     path = tmp_path / "checkpoint.pt"
     bundle = {"step": 1, "config": {}, "obs_dim": 1, "action_dim": 1, "models": {}, "normalizers": {}}
     save_checkpoint(path, bundle)
+    plain = tmp_path / "plain"
+    plain.write_bytes(b"")
+    assert path.stat().st_mode == plain.stat().st_mode  # readable as any file its user writes, not mkstemp's 0600
+    plain.unlink()
 
     def broken_save(obj, f):
         f.write(b"partial")

@@ -63,6 +63,7 @@ def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
     bundle["sha256"] = content_digest(bundle)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would make the checkpoint private to its writer
         with os.fdopen(fd, "wb") as f:
             torch.save(bundle, f)
             f.flush()
@@ -72,6 +73,12 @@ def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

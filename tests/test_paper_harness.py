@@ -262,3 +262,24 @@ def test_a_sweep_figure_labels_its_x_values_on_every_panel_alike(tmp_path, monke
     for ax in panels:  # the whole sweep's range, with n itself as the labels, even where only n = 1, 2 ran
         assert [t.get_text() for t in ax.get_xticklabels()] == ["1", "2", "4", "8", "16", "32"]
         assert ax.get_xlim()[0] < 1 and ax.get_xlim()[1] > 32
+
+
+def test_a_cells_commit_is_dirty_for_changed_code_not_for_rendered_results(tmp_path, monkeypatch):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "code.py").write_text("a = 1\n")
+    (tmp_path / "results" / "table1.md").write_text("| a |\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "first")
+    monkeypatch.setattr(harness, "ROOT", tmp_path)
+    monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")
+    (tmp_path / "results" / "table1.md").write_text("| a | b |\n")  # another run rendered its table
+    assert not harness.commit().endswith("+dirty")
+    (tmp_path / "code.py").write_text("a = 2\n")
+    assert harness.commit().endswith("+dirty")

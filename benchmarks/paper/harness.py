@@ -245,10 +245,12 @@ def read_cell(cell: Cell) -> dict | None:
 
 
 def commit() -> str:
-    """The commit the code ran at (``+dirty`` when tracked files differ from it)."""
+    """The commit the code ran at (``+dirty`` when tracked files differ from it, leaving out the
+    rendered tables and cells under ``results/``: another run's outputs, not code)."""
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True).stdout.strip()
+    results = f":(exclude){RESULTS.relative_to(ROOT)}"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", results], cwd=ROOT,
+                           capture_output=True, text=True).stdout.strip()
     return f"{head}+dirty" if dirty else head or "unknown"
 
 

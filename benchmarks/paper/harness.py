@@ -248,8 +248,8 @@ def commit() -> str:
     """The commit the code ran at (``+dirty`` when tracked files differ from it, leaving out the
     rendered tables and cells under ``results/``: another run's outputs, not code)."""
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    results = f":(exclude){RESULTS.relative_to(ROOT)}"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", results], cwd=ROOT,
+    outputs = [f":(exclude){RESULTS.relative_to(ROOT)}"] if RESULTS.is_relative_to(ROOT) else []
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *outputs], cwd=ROOT,
                            capture_output=True, text=True).stdout.strip()
     return f"{head}+dirty" if dirty else head or "unknown"
 

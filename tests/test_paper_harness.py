@@ -41,7 +41,9 @@ def protocol(tmp_path, monkeypatch):
 
 def test_table_cells_cover_the_protocol(protocol):
     cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])}
-    assert len(cells) == 1 + 3 * 6  # the automatic TDP and three methods at six intervals
+    assert len(cells) == 1 + 3 * 5  # the automatic TDP and three methods at five intervals (n <= H = 20)
+    longest = max(harness.load_protocol()["tables"]["fig3"]["intervals"])
+    assert longest <= harness._profile("cpu")["horizon"] and longest <= harness._profile("cpu_dd")["horizon"] - 1
     assert "diffuser@n=1" not in cells and cells["diffuser"].planner == "diffuser"  # n = 1 is Table 1's Diffuser
     assert cells["diffuser@n=8"].planner == "diffuser_interval"
     assert "planners.diffuser_interval.replan_interval=8" in cells["diffuser@n=8"].overrides

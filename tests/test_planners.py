@@ -118,6 +118,15 @@ def test_replanning_thresholds_and_interval():
     assert all(r for r, _, _ in state)
 
 
+def test_a_fixed_interval_longer_than_the_plan_is_refused():
+    make_diffuser(replan_interval=H)  # the plan's last action is the H-th step's
+    with pytest.raises(ValueError, match=f"replan_interval={H + 1} outruns the plan"):
+        make_diffuser(replan_interval=H + 1)  # would repeat the last action, silently
+    make_diffuser(states_only=True, replan_interval=H - 1)
+    with pytest.raises(ValueError, match="inverse dynamics needs a next state"):
+        make_diffuser(states_only=True, replan_interval=H)
+
+
 def test_value_criterion_needs_the_reward():
     planner = make_tdp()
     td = planner(TensorDict({"observation": torch.randn(1, OBS), "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1]))

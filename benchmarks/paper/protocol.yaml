@@ -48,7 +48,8 @@ tables:
     methods: [data, bc, cql, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
-    intervals: [1, 2, 4, 8, 16, 32]
+    intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover
+                                  # 20 steps, DD's inverse dynamics 19), so its Diffuser and DD would repeat a last action
   table2:                     # candidate selection: all M / the best one / the top m of M carried into refinement
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
   fig5:                       # value vs state criterion over the calibrated thresholds, and TDP never replanning

@@ -18,7 +18,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
     - candidates are ranked by ``J`` of the last guidance step, as Diffuser does (by ``J`` of
       the finished plans when unguided);
     - ``replan_interval=n``: plan every ``n`` steps and follow the plan in between (open loop
-      on the plan's actions; with inverse dynamics, ``I(s_obs, s_plan_next)``).
+      on the plan's actions; with inverse dynamics, ``I(s_obs, s_plan_next)``); ``n`` is at most
+      the steps a plan covers (``H``, or ``H - 1`` with inverse dynamics).
 
     Writes the same ``("planner", ...)`` diagnostics as :class:`TemporalDiffusionPlanner`.
     """
@@ -29,6 +30,12 @@ class DiffuserPlanner(DiffusionPlannerBase):
             raise ValueError(f"stride must be in [1, K={self.num_steps}], got {stride}")
         if replan_interval < 1:
             raise ValueError(f"replan_interval must be >= 1, got {replan_interval}")
+        covered = self.horizon - 1 if self.states_only else self.horizon  # steps a plan has actions for
+        if replan_interval > covered:
+            raise ValueError(
+                f"replan_interval={replan_interval} outruns the plan: a plan of horizon {self.horizon} gives actions "
+                f"for {covered} steps{' (inverse dynamics needs a next state)' if self.states_only else ''}; "
+                f"replan at most every {covered} steps or plan with a longer horizon")
         if warm_start_level is not None and not 1 <= warm_start_level <= self.num_steps:
             raise ValueError(f"warm_start_level must be in [1, {self.num_steps}], got {warm_start_level}")
         self.stride = stride

@@ -112,8 +112,11 @@ def main(argv=None) -> dict:
     top_m = min(cfg["profile"]["top_m"], m)
     common = {"num_candidates": m, "guide": guide}
     planners = {}
+    covered = model_cfg["horizon"] - (1 if model_cfg.get("states_only") else 0)  # steps a plan has actions for
     for name, options in PLANNERS.items():
         extra = {"top_m": top_m, "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
+        if name == "diffuser_interval":  # 8, or the whole plan of a shorter one
+            extra = {"replan_interval": min(options["replan_interval"], covered)}
         planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
     n = args.envs
     results = {}

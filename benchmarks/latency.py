@@ -36,6 +36,7 @@ from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_st
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models, make_planner, resolve_device  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
+from torchrl_tdp.planners.diffuser import plan_action_steps  # noqa: E402
 
 PLANNERS = {
     "tdp": {"type": "tdp", "replan": "value"},
@@ -112,7 +113,7 @@ def main(argv=None) -> dict:
     top_m = min(cfg["profile"]["top_m"], m)
     common = {"num_candidates": m, "guide": guide}
     planners = {}
-    covered = model_cfg["horizon"] - (1 if model_cfg.get("states_only") else 0)  # steps a plan has actions for
+    covered = plan_action_steps(model_cfg["horizon"], bool(model_cfg.get("states_only")))
     for name, options in PLANNERS.items():
         extra = {"top_m": top_m, "threshold": threshold, "gamma": cfg["dataset"]["discount"]} if name == "tdp" else {}
         if name == "diffuser_interval":  # 8, or the whole plan of a shorter one

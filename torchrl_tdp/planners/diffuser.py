@@ -8,6 +8,12 @@ from torchrl_tdp.diffusion import full_schedule
 from torchrl_tdp.planners.base import DiffusionPlannerBase
 
 
+def plan_action_steps(horizon: int, states_only: bool) -> int:
+    """Steps a plan of ``horizon`` positions gives actions for: ``horizon``, or ``horizon - 1``
+    when actions come from inverse dynamics (each needs the next planned state)."""
+    return horizon - 1 if states_only else horizon
+
+
 class DiffuserPlanner(DiffusionPlannerBase):
     """Plans a whole horizon at uniform noise levels from scratch (Diffuser, Janner et al. 2022).
 
@@ -30,7 +36,7 @@ class DiffuserPlanner(DiffusionPlannerBase):
             raise ValueError(f"stride must be in [1, K={self.num_steps}], got {stride}")
         if replan_interval < 1:
             raise ValueError(f"replan_interval must be >= 1, got {replan_interval}")
-        covered = self.horizon - 1 if self.states_only else self.horizon  # steps a plan has actions for
+        covered = plan_action_steps(self.horizon, self.states_only)
         if replan_interval > covered:
             raise ValueError(
                 f"replan_interval={replan_interval} outruns the plan: a plan of horizon {self.horizon} gives actions "

@@ -194,6 +194,18 @@ def test_paired_differences_pool_seeds_on_shared_episodes():
     assert a.mean_se()[2] == 5
 
 
+def test_the_dataset_row_over_training_seeds_is_the_datasets_own_score():
+    data = {"episodes": 490, "return_mean": 1416.7, "return_se": 18.7, "score_mean": 44.2, "score_se": 0.6,
+            "fingerprint": "f6723e36a6845da6"}
+    p = harness.Pooled()
+    p.add(0, data)
+    p.add(1, dict(data))
+    assert p.mean_se() == (44.2, 0.6, 490)
+    p.add(2, dict(data, fingerprint="0000000000000000"))
+    with pytest.raises(ValueError, match="different datasets"):
+        p.mean_se()
+
+
 def test_table4_takes_the_cheapest_point_that_keeps_95_percent():
     def pooled(score, latency):
         p = harness.Pooled()

@@ -496,7 +496,11 @@ class Pooled:
 
     def mean_se(self) -> tuple[float, float, int]:
         """Mean and standard error over every episode of every seed (or the dataset's own)."""
-        if len(self.results) == 1 and "returns" not in self.results[0]:  # the dataset row
+        if self.results and all("returns" not in r for r in self.results):  # the dataset row: one per seed
+            fingerprints = {r.get("fingerprint") for r in self.results}
+            if len(fingerprints) > 1:
+                raise ValueError(f"the dataset cells of seeds {self.seeds} hold different datasets: "
+                                 f"fingerprints {sorted(map(str, fingerprints))}")
             r = self.results[0]
             return r.get("score_mean", r["return_mean"]), r.get("score_se", r["return_se"]), r["episodes"]
         s = self.scores()

@@ -27,3 +27,17 @@ def test_tdp_evaluate_reads_planner_overrides_and_refuses_others():
     assert parsed == {"threshold": float("inf"), "replan": "interval", "top_m": 1}
     with pytest.raises(ValueError, match="planners.tdp"):
         planner_overrides(["planners.diffuser.stride=2"], "tdp")
+
+
+def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from plan_fidelity import fidelity
+
+    entry = read_manifest(ZOO)["models"]["hopper_medium-cpu_dd-s0"]
+    row = fidelity(str(ZOO / entry["file"]), "dd", interval=2, episodes=1, seed=0, max_steps=4)
+    assert row["steps"] == sum(row["episode_lengths"]) <= 4
+    assert len(row["plan_rms"]) == len(row["no_change_rms"]) == 11  # Hopper's observation
+    assert 0 < row["plan_rms_all"] < float("inf") and 0 < row["no_change_rms_all"] < float("inf")

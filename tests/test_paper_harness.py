@@ -194,6 +194,17 @@ def test_paired_differences_pool_seeds_on_shared_episodes():
     assert a.mean_se()[2] == 5
 
 
+def test_methods_select_a_sweep_or_one_of_its_points_and_unknown_names_are_refused(capsys):
+    import run
+
+    cells = harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])
+    assert {c.name for c in harness.select_methods(cells, ["diffuser@n=16", "tdp_fixed"])} == {
+        "diffuser@n=16", *(f"tdp_fixed@n={n}" for n in [1, 2, 4, 8, 16])}
+    with pytest.raises(SystemExit):
+        run.main(["fig3", "--methods", "diffuser@n=32", "--dry-run"])
+    assert "name no cell" in capsys.readouterr().err
+
+
 def test_the_dataset_row_over_training_seeds_is_the_datasets_own_score():
     data = {"episodes": 490, "return_mean": 1416.7, "return_se": 18.7, "score_mean": 44.2, "score_se": 0.6,
             "fingerprint": "f6723e36a6845da6"}

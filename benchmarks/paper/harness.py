@@ -473,6 +473,12 @@ def dataset_result(task: str) -> dict:
     return result
 
 
+def select_methods(cells: list[Cell], methods: list[str]) -> list[Cell]:
+    """The ``cells`` of ``methods``: a method's name (all points of a sweep: ``diffuser``) or one
+    cell's (``diffuser@n=16``)."""
+    return [c for c in cells if c.name in methods or c.name.split("@")[0] in methods]
+
+
 @dataclass
 class Pooled:
     """A method's cells over training seeds: per-episode returns, in seed order, and the results."""

@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import TABLES, Runner, load_protocol, table_cells, update_zoo  # noqa: E402
+from harness import TABLES, Runner, load_protocol, select_methods, table_cells, update_zoo  # noqa: E402
 from render import render  # noqa: E402
 
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", help="only these tasks (default: the table's own)")
     parser.add_argument("--seeds", nargs="+", type=int, help="only these training seeds (default: the protocol's)")
     parser.add_argument("--methods", nargs="+", help="only the cells of these methods (a sweep's cells: its name "
-                        "before '@', e.g. diffuser, tdp_fixed, warm_start)")
+                        "before '@', e.g. diffuser, tdp_fixed, warm_start; one point: its cell name, e.g. diffuser@n=16)")
     parser.add_argument("--render-only", action="store_true", help="render the tables from the finished cells")
     parser.add_argument("--dry-run", action="store_true", help="print the missing cells' commands, run nothing")
     parser.add_argument("--protocol", type=Path, help="another protocol file (default: benchmarks/paper/protocol.yaml)")
@@ -48,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.tasks or []:
         if not any(name in protocol["tables"][t]["tasks"] for t in tables):
             parser.error(f"task {name!r} is in none of {tables}' task lists")
+    if args.methods:
+        names = {n for table in tables for c in table_cells(protocol, table) for n in (c.name, c.name.split("@")[0])}
+        unknown = [m for m in args.methods if m not in names]
+        if unknown:
+            parser.error(f"--methods {unknown} name no cell of {tables}")
     skipped = 0
     for table in tables:
         tasks = [t for t in args.tasks if t in protocol["tables"][table]["tasks"]] if args.tasks else None
@@ -56,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.render_only:
             cells = table_cells(protocol, table, tasks, args.seeds)
             if args.methods:
-                cells = [c for c in cells if c.name.split("@")[0] in args.methods]
+                cells = select_methods(cells, args.methods)
             runner = Runner(protocol, dry_run=args.dry_run)
             missing = [c for c in cells if not c.path.exists()]
             print(f"[paper] {table}: {len(cells) - len(missing)} of {len(cells)} cells done")

@@ -353,3 +353,17 @@ def test_a_smaller_env_batch_starts_its_envs_where_a_larger_one_does():
         starts.append(env.reset()["observation"])
         env.close()
     torch.testing.assert_close(starts[0], starts[1][:3])
+
+
+def test_training_math_flushes_subnormals_to_zero():
+    from torchrl_tdp.runs import set_cpu_math
+
+    threads = torch.get_num_threads()
+    try:
+        set_cpu_math(1)
+        assert torch.get_num_threads() == 1
+        assert torch.tensor([1e-39]).item() == 0.0  # a float32 subnormal
+        assert (torch.tensor([2e-38]) * 0.25).item() == 0.0
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(threads)

@@ -32,6 +32,14 @@ def write_json_atomic(path: str | Path, payload: Any, **dump_kwargs: Any) -> Pat
     return path
 
 
+def set_cpu_math(threads: int) -> None:
+    """``threads`` intra-op threads, and subnormal floats flushed to zero: Adam's moments of
+    units whose gradient stays zero decay through the subnormal range, and a CPU multiplies a
+    matrix holding them tens of times slower (a 256x256 CQL moment, 10 % subnormal: 28x)."""
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)

@@ -47,7 +47,7 @@ from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_check
 from torchrl_tdp.data import load_offline_data  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
-from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything  # noqa: E402
+from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything, set_cpu_math  # noqa: E402
 
 LEARNING_CURVE_SEED_OFFSET = 100_000  # the curve's episodes share no seed with the final evaluation's
 
@@ -60,7 +60,7 @@ def train(cfg: DictConfig) -> dict:
 
 
 def _train(cfg: DictConfig) -> dict:
-    torch.set_num_threads(cfg.train.threads)
+    set_cpu_math(cfg.train.threads)
     seed_everything(cfg.seed)
     run_dir, out_dir = Path(cfg.run_dir), Path(cfg.evaluate.out_dir)
     check_writable(out_dir)  # before training, not after it

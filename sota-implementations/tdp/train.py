@@ -45,6 +45,7 @@ from utils import (  # noqa: E402
     make_planners,
     model_config,
     seed_everything,
+    set_cpu_math,
     validate_config,
 )
 
@@ -82,7 +83,7 @@ def train(cfg: DictConfig) -> Path:
 
 
 def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
-    torch.set_num_threads(cfg.train.threads)
+    set_cpu_math(cfg.train.threads)
     seed_everything(cfg.seed + dist_info.rank)
     main_rank, world_size = dist_info.is_main, dist_info.world_size
     run_dir = Path(cfg.run_dir)

@@ -29,6 +29,7 @@ from torchrl_tdp.runs import (  # noqa: F401  (the recipes import them from here
     make_logger,
     number,
     seed_everything,
+    set_cpu_math,
 )
 
 MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",

@@ -49,8 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         if not any(name in protocol["tables"][t]["tasks"] for t in tables):
             parser.error(f"task {name!r} is in none of {tables}' task lists")
     if args.methods:
-        names = {n for table in tables for c in table_cells(protocol, table) for n in (c.name, c.name.split("@")[0])}
-        unknown = [m for m in args.methods if m not in names]
+        every_cell = [c for table in tables for c in table_cells(protocol, table)]
+        unknown = [m for m in args.methods if not select_methods(every_cell, [m])]
         if unknown:
             parser.error(f"--methods {unknown} name no cell of {tables}")
     skipped = 0

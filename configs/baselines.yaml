@@ -1,6 +1,6 @@
 # torchrl's offline-RL methods on the planners' datasets (the sanity bar of Table 1):
 #   python sota-implementations/baselines/train.py task=hopper_medium algo=iql
-# algo: iql | cql | td3bc | bc (configs/algo/*.yaml hold each method's published hyperparameters)
+# algo: iql | cql | td3bc | bc | bc_nll (configs/algo/*.yaml hold each method's published hyperparameters)
 defaults:
   - task: hopper_medium
   - algo: iql

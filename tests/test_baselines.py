@@ -35,7 +35,7 @@ def _run(tmp_path, algo, *overrides):
     return run_dir
 
 
-@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc", "bc"])
+@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc", "bc", "bc_nll"])
 def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo):
     run_dir = _run(tmp_path, algo, "train.steps=12")
     results = json.loads((run_dir / "eval" / "results.json").read_text())
@@ -45,7 +45,7 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     assert "score_mean" in result and "denoise_steps_per_decision" not in result  # a policy, not a planner
     bundle = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert bundle["step"] == 12 and bundle["algo"]["name"] == algo
-    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc"))
+    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc", "bc_nll"))
 
 
 def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, tmp_path):
@@ -90,6 +90,21 @@ def test_bc_loss_decreases_on_the_data(hopper_data):
     assert float(loss(batch)["loss_bc"].detach()) < 0.7 * first  # the sampled actions' noise is the floor
 
 
+def test_likelihood_bc_minimizes_the_actors_negative_log_likelihood_of_the_data_actions(hopper_data):
+    utils = _utils()
+    from torchrl_tdp.data import load_offline_data
+
+    cfg = _cfg("algo=bc_nll", "algo.hidden_sizes=[16,16]")
+    data = load_offline_data(cfg.dataset.spec)
+    loc, scale = utils.observation_stats(data)
+    batch = utils.make_replay_buffer(data, 32, loc, scale, 1.0).sample()
+    spec = utils.make_eval_env(data, 1, loc, scale).action_spec_unbatched
+    models = utils.make_models(cfg, data.obs_dim, spec)
+    loss, _ = utils.make_loss(cfg, models, spec)
+    nll = -models["actor"].get_dist(batch.clone()).log_prob(batch["action"]).mean()
+    torch.testing.assert_close(loss(batch)["loss_bc"], nll)  # not the MSE of a sampled action
+
+
 def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_data):
     utils = _utils()
     from torchrl_tdp.data import load_offline_data
@@ -117,6 +132,12 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
 def test_bad_settings_are_refused_by_name(override, message):
     with pytest.raises(ValueError, match=message):
         _utils().validate_config(_cfg("algo=iql", override))
+
+
+@pytest.mark.parametrize("algo, loss_function", [("bc_nll", "l2"), ("bc", "null")])
+def test_a_bc_loss_function_that_contradicts_the_algo_is_refused(algo, loss_function):
+    with pytest.raises(ValueError, match="algo.loss_function"):
+        _utils().validate_config(_cfg(f"algo={algo}", f"algo.loss_function={loss_function}"))
 
 
 @pytest.mark.parametrize("algo", ["iql", "cql", "td3bc"])

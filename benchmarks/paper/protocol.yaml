@@ -30,6 +30,7 @@ seeds:                        # training seeds per task; every cell of a seed is
 methods:
   data: {data: true}
   bc: {algo: bc}
+  bc_nll: {algo: bc_nll}
   cql: {algo: cql}
   iql: {algo: iql}
   td3bc: {algo: td3bc}
@@ -45,7 +46,7 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium, walker2d_medium_replay,
             walker2d_medium_expert, halfcheetah_medium, halfcheetah_medium_replay, halfcheetah_medium_expert,
             pointmaze_umaze, pointmaze_medium]
-    methods: [data, bc, cql, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
+    methods: [data, bc, bc_nll, cql, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
     intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover

@@ -3,7 +3,8 @@
     python sota-implementations/baselines/train.py task=hopper_medium algo=iql
     python sota-implementations/baselines/train.py task=hopper_medium_replay algo=td3bc seed=1
 
-``algo``: iql (torchrl ``IQLLoss``), cql (``CQLLoss``), td3bc (``TD3BCLoss``), bc (``BCLoss``);
+``algo``: iql (torchrl ``IQLLoss``), cql (``CQLLoss``), td3bc (``TD3BCLoss``), bc (``BCLoss``, mean
+squared error), bc_nll (``BCLoss``, likelihood of a TanhNormal actor);
 each config in ``configs/algo/`` gives the method's published hyperparameters. The data are the
 task's dataset (the same transitions the planners train on), in a torchrl replay buffer.
 Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every

@@ -22,8 +22,10 @@ from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.runs import check_rules, integer, number
 
-ALGOS = ("iql", "cql", "td3bc", "bc")
-ACTORS = {"iql": "tanh_normal", "cql": "tanh_normal", "td3bc": "deterministic", "bc": "deterministic"}
+ALGOS = ("iql", "cql", "td3bc", "bc", "bc_nll")
+ACTORS = {"iql": "tanh_normal", "cql": "tanh_normal", "td3bc": "deterministic", "bc": "deterministic",
+          "bc_nll": "tanh_normal"}
+BC_ALGOS = ("bc", "bc_nll")  # actor only: torchrl's BCLoss, by mean squared error / by likelihood
 
 COMMON_RULES = {
     "train.steps": integer(1), "train.batch_size": integer(1), "train.log_every": integer(1),
@@ -40,6 +42,7 @@ ALGO_RULES = {
     "td3bc": {**CRITIC_RULES, "algo.alpha": number(0, 1e6), "algo.policy_noise": number(0, 1e6),
               "algo.noise_clip": number(0, 1e6), "algo.policy_update_delay": integer(1)},
     "bc": {},
+    "bc_nll": {},
 }
 
 
@@ -56,6 +59,10 @@ def validate_config(cfg: DictConfig) -> None:
     hidden = list(cfg.algo.hidden_sizes)
     if not hidden or not all(integer(1)[0](h) for h in hidden):
         raise ValueError(f"config algo.hidden_sizes={hidden!r} is invalid: expected a list of integers >= 1")
+    if (cfg.algo.name == "bc_nll") != (cfg.algo.loss_function is None):
+        raise ValueError(f"config algo.loss_function={cfg.algo.loss_function!r} is invalid for {cfg.algo.name}: "
+                         + ("bc_nll's loss is the actor's -log pi(a|s) (null)" if cfg.algo.name == "bc_nll"
+                            else "expected l1, l2 or smooth_l1"))
     check_rules(cfg, {**COMMON_RULES, **ALGO_RULES[cfg.algo.name]})
     if cfg.evaluate.max_steps is not None and not integer(1)[0](cfg.evaluate.max_steps):
         raise ValueError(f"config evaluate.max_steps={cfg.evaluate.max_steps!r} is invalid: expected null or an integer >= 1")
@@ -112,8 +119,8 @@ def make_eval_env(data: OfflineData, num_envs: int, obs_loc: torch.Tensor | None
 
 
 def make_actor(cfg: DictConfig, obs_dim: int, action_spec) -> TensorDictModule:
-    """``observation -> action``: a TanhNormal policy (IQL, CQL; its mode when evaluated) or a
-    deterministic tanh MLP scaled to the action bounds (TD3+BC, BC)."""
+    """``observation -> action``: a TanhNormal policy (IQL, CQL, bc_nll; evaluated at the tanh of its
+    Normal's mean) or a deterministic tanh MLP scaled to the action bounds (TD3+BC, BC)."""
     act_dim = action_spec.shape[-1]
     hidden = list(cfg.algo.hidden_sizes)
     if cfg.algo.actor == "deterministic":
@@ -137,7 +144,7 @@ def make_models(cfg: DictConfig, obs_dim: int, action_spec) -> nn.ModuleDict:
     act_dim = action_spec.shape[-1]
     hidden = list(cfg.algo.hidden_sizes)
     models = nn.ModuleDict({"actor": make_actor(cfg, obs_dim, action_spec)})
-    if cfg.algo.name != "bc":
+    if cfg.algo.name not in BC_ALGOS:
         models["qvalue"] = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=hidden,
                                              activation_class=nn.ReLU), in_keys=["observation", "action"])
     if cfg.algo.name == "iql":
@@ -147,9 +154,10 @@ def make_models(cfg: DictConfig, obs_dim: int, action_spec) -> nn.ModuleDict:
 
 
 def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[LossModule, SoftUpdate | None]:
-    """torchrl's loss for ``cfg.algo`` and its target-network updater (none for BC)."""
+    """torchrl's loss for ``cfg.algo`` and its target-network updater (none for BC). BCLoss without
+    a loss function (bc_nll) takes the negative log-likelihood of the stochastic actor."""
     a = cfg.algo
-    if a.name == "bc":
+    if a.name in BC_ALGOS:
         return BCLoss(models["actor"], loss_function=a.loss_function), None
     if a.name == "iql":
         loss = IQLLoss(models["actor"], models["qvalue"], models["value"], loss_function=a.loss_function,
@@ -170,7 +178,7 @@ def make_optimizers(cfg: DictConfig, loss: LossModule) -> dict[str, torch.optim.
     """One Adam per trained part: ``actor`` (lr ``algo.actor_lr``), ``critic`` (Q and value
     networks, ``algo.critic_lr``) and CQL's entropy temperature ``alpha``."""
     parts = {"actor": list(loss.actor_network_params.flatten_keys().values())}
-    if cfg.algo.name != "bc":
+    if cfg.algo.name not in BC_ALGOS:
         critic = list(loss.qvalue_network_params.flatten_keys().values())
         if cfg.algo.name == "iql":
             critic += list(loss.value_network_params.flatten_keys().values())

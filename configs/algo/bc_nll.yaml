@@ -1,0 +1,15 @@
+# Behaviour cloning by likelihood: a TanhNormal policy (256x256, std floored at 0.1) trained on the
+# dataset's actions by -log pi(a|s) (torchrl's BCLoss on a stochastic actor), evaluated at its
+# deterministic action (tanh of the Normal's mean); states normalized, lr 3e-4, batch 256, 50k
+# steps, as bc. It is CQL's BC phase on its own: that phase scored 103 on Hopper medium where MSE
+# BC scored 43 (REPRODUCTION.md claim 9), so it is the behaviour-cloning bar a planner must clear.
+name: bc_nll
+actor: tanh_normal
+hidden_sizes: [256, 256]
+steps: 50000
+batch_size: 256
+actor_lr: 3.0e-4
+actor_cosine: false
+loss_function: null       # BCLoss's likelihood path: -log pi(a|s) of the stochastic actor
+reward_normalization: none
+normalize_observations: true

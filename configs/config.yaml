@@ -55,6 +55,7 @@ planners:
     interval: 10
     gamma: ${dataset.discount}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   unguided:              # the control: TDP on the same model without value guidance
     type: tdp
     triangular: ${planners.tdp.triangular}
@@ -65,6 +66,7 @@ planners:
     interval: ${planners.tdp.interval}
     gamma: ${dataset.discount}
     guide: null
+    noise_scale: ${noise_scale}
   bc:                    # behaviour cloning: the same model sampling one unguided plan (nothing to choose from)
     type: tdp
     triangular: ${planners.tdp.triangular}
@@ -75,21 +77,25 @@ planners:
     interval: ${planners.tdp.interval}
     gamma: ${dataset.discount}
     guide: null
+    noise_scale: ${noise_scale}
   diffuser:
     type: diffuser
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   ddim:
     type: diffuser
     sampler: ddim
     stride: 4
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   warm_start:
     type: diffuser
     warm_start_level: 5
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   tree_warm_start:        # Tree-Warm-Start (Feng et al. 2024): warm start from the aggregation tree of past plans
     type: tree_warm_start
     warm_start_level: 5
@@ -97,11 +103,13 @@ planners:
     merge_distance: 0.005
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   diffuser_interval:
     type: diffuser
     replan_interval: 8
     num_candidates: ${profile.num_candidates}
     guide: ${guide}
+    noise_scale: ${noise_scale}
   dd:                    # Decision Diffuser: needs a return-conditioned model (profile=cpu_dd / paper_dd)
     type: dd
     num_candidates: 1
@@ -109,6 +117,10 @@ planners:
     condition_scale: ${task.returns_scale}
     guidance_weight: 1.2
     replan_interval: 1
+    noise_scale: ${noise_scale}
+
+noise_scale: 1.0         # sampling temperature of every planner, in (0, 1]: each noise drawn is multiplied by it
+                         # (1: the model's distribution; Decision Diffuser's reference code samples at 0.5)
 
 guide:                   # per task: task.guide_scale, task.guide_t_stopgrad
   scale: ${task.guide_scale}

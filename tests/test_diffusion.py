@@ -255,6 +255,18 @@ def test_guidance_pushes_towards_higher_value():
     assert torch.equal(a, b)
 
 
+def test_noise_scale_multiplies_the_posterior_noise():
+    sched = DiffusionSchedule(10)
+    zero = lambda x, levels: torch.zeros_like(x)  # noqa: E731  an x0-denoiser that always predicts 0
+    x = torch.randn(4, 3, 2)
+    lv, nxt = torch.full((3,), 6), torch.full((3,), 5)
+    mean, _ = sched.posterior(torch.zeros_like(x), x, lv, nxt)
+    full, _ = reverse_step(zero, sched, x, lv, nxt, prediction="x0", generator=torch.Generator().manual_seed(1))
+    half, _ = reverse_step(zero, sched, x, lv, nxt, prediction="x0", noise_scale=0.5,
+                           generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(half - mean, 0.5 * (full - mean))
+
+
 @pytest.mark.parametrize("apply_to", ["input", "mean"])
 def test_guidance_shift_reaches_the_sample_as_its_closed_form(apply_to):
     """Linear J (grad = 1 everywhere), an x0-denoiser that always predicts 0: the guided sample

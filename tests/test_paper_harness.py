@@ -59,6 +59,11 @@ def test_table_cells_cover_the_protocol(protocol):
     # the sweeps run cheapest first (K = 20): WS / TWS level 2 and DDIM stride 10 are 2 calls, level 15 is 15
     assert table4[2:6] == ["warm_start@k=2", "tree_warm_start@k=2", "ddim@stride=10", "ddim@stride=5"]
     assert table4[-2:] == ["warm_start@k=15", "tree_warm_start@k=15"]
+    temperature = {c.name: c for c in harness.table_cells(harness.load_protocol(), "temperature", ["hopper_medium"])}
+    assert {"bc", "bc_nll", "tdp", "tdp@noise=0.5", "diffuser@noise=0.25"} <= set(temperature)
+    cooler = temperature["tdp_unguided@noise=0.5"]  # the planner's own key, so the zoo records the setting
+    assert cooler.planner == "unguided" and cooler.overrides == ("planners.unguided.noise_scale=0.5",)
+    assert cooler.calibrated == "value"  # the threshold calibrated at noise_scale 1
     longer = copy.deepcopy(harness.load_protocol())
     longer["train"]["planner_steps"]["walker2d_medium"] = 90000
     steps = {(c.task, c.algo is None): c.steps for c in harness.table_cells(longer, "table1",

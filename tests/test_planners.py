@@ -118,6 +118,26 @@ def test_replanning_thresholds_and_interval():
     assert all(r for r, _, _ in state)
 
 
+@pytest.mark.parametrize("make", [make_tdp, make_diffuser])
+def test_noise_scale_multiplies_the_noise_plans_start_from(make):
+    """Under a deterministic exploration type the noise is the same draw: at noise_scale 0.5 the
+    denoiser's first input (pure noise but for the inpainted state) is half that at 1."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    first_inputs = {}
+    for scale in (1.0, 0.5):
+        planner = make(guide=None, noise_scale=scale)
+        seen = []
+        planner.denoiser.register_forward_pre_hook(lambda module, args: seen.append(args[0].clone()))
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            planner(TensorDict({"observation": torch.randn(2, OBS), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2]))
+        first_inputs[scale] = seen[0]
+    torch.testing.assert_close(first_inputs[0.5][:, 1:], 0.5 * first_inputs[1.0][:, 1:])
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="noise_scale must be in"):
+            make(noise_scale=bad)
+
+
 def test_a_fixed_interval_longer_than_the_plan_is_refused():
     make_diffuser(replan_interval=H)  # the plan's last action is the H-th step's
     with pytest.raises(ValueError, match=f"replan_interval={H + 1} outruns the plan"):

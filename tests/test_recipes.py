@@ -7,6 +7,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
@@ -139,6 +140,8 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     assert load_planner(ckpt, "tdp").reward_scale == 0.5 and load_planner(ckpt, "tdp", reward_scale=2.0).reward_scale == 2.0
     bundle, models, obs_norm, act_norm = load_trained(ckpt)
     assert make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, None)["tdp"].reward_scale == 0.5
+    cooler = OmegaConf.merge(cfg, {"planners": {"unguided": {"noise_scale": 0.5}}})  # the config's key reaches the planner
+    assert make_planners(cooler, ["unguided"], models, bundle, obs_norm, act_norm, None)["unguided"].noise_scale == 0.5
     assert load_planner(ckpt, "tdp", guide={"scale": 3.0, "apply_to": "mean"}).guide.scale == 3.0
     with pytest.raises(KeyError, match="configures no planner"):
         load_planner(ckpt, "nope")

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 RUNS = ROOT / "runs" / "paper"
-TABLES = ("table1", "fig3", "table2", "fig5", "table4")
+TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature")
 
 
 def load_protocol(path: Path = HERE / "protocol.yaml") -> dict[str, Any]:
@@ -169,6 +169,14 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
         sweep += [cell("diffuser", f"ddim@stride={stride}", [f"planners.ddim.stride={stride}"], planner="ddim")
                   for stride in spec["ddim_strides"]]
         return [cell("diffuser"), cell("tdp"), *sorted(sweep, key=lambda c: sweep_calls(protocol, c.name))]
+    if table == "temperature":  # each planner at its sampling temperatures, beside the BC rows
+        out = [cell(m) for m in spec["baselines"]]
+        for method in spec["methods"]:
+            planner = protocol["methods"][method]["planner"]
+            out.append(cell(method))
+            out += [cell(method, temperature_name(method, scale), [f"planners.{planner}.noise_scale={scale}"])
+                    for scale in spec["noise_scales"]]
+        return out
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
 
 
@@ -213,6 +221,11 @@ def fig3_name(method: str, n: int) -> str:
 
 
 NO_REPLAN = "tdp_no_replan"  # Fig. 5's point at replanning ratio 0 (one initial plan per episode)
+
+
+def temperature_name(method: str, noise_scale: float) -> str:
+    """The temperature table's cell of ``method`` sampled at ``noise_scale``: ``tdp@noise=0.5``."""
+    return f"{method}@noise={noise_scale:g}"
 
 
 def fig5_name(protocol: dict, criterion: str, q: float) -> str:

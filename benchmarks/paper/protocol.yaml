@@ -61,3 +61,10 @@ tables:
     warm_start_levels: [2, 5, 10, 15]
     ddim_strides: [2, 4, 5, 10]
     keep: 0.95                # the fraction of Diffuser's score a method must keep
+  temperature:                # not in the paper: the planners sampled nearer their model's mode (every noise drawn times
+                              # noise_scale), beside BC by likelihood, the bar a planner must clear (REPRODUCTION.md claim 9).
+                              # The automatic replanning keeps the threshold calibrated at noise_scale 1
+    tasks: [hopper_medium]
+    noise_scales: [0.5, 0.25]
+    methods: [tdp, tdp_unguided, diffuser]
+    baselines: [bc, bc_nll]

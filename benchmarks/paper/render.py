@@ -21,6 +21,7 @@ from harness import (
     pool,
     sweep_calls,
     table_cells,
+    temperature_name,
 )
 
 NAMES = {
@@ -282,8 +283,30 @@ def _minimal_runtime(points: list[tuple[int, Pooled | None]], bar: float | None)
     return "-" if all(p is not None for _, p in points) else NOT_RUN
 
 
+def render_temperature(protocol: dict, tasks: list[str] | None = None) -> str:
+    spec = protocol["tables"]["temperature"]
+    tasks = tasks or spec["tasks"]
+    pooled = pool(table_cells(protocol, "temperature", tasks))
+    scales = spec["noise_scales"]
+    lines = ["## Sampling temperature (not in the paper)", "", DATA_NOTE,
+             "Each planner on its Table 1 model with every noise it draws multiplied by noise_scale (1: the model's "
+             "distribution, as the paper samples); TDP keeps the replanning threshold calibrated at 1. Δ: paired "
+             "against the same planner at 1. Behaviour cloning by likelihood is the bar (REPRODUCTION.md claim 9).", "",
+             "| task | method | 1 | " + " | ".join(f"{s:g} | Δ {s:g} vs 1" for s in scales) + " |",
+             "|---|---|---|" + "---|---|" * len(scales)]
+    for task in tasks:
+        for method in spec["baselines"]:
+            lines.append(f"| {task} | {NAMES[method]} | {_score(pooled.get((task, method)))} |" + " - | - |" * len(scales))
+        for method in spec["methods"]:
+            base = pooled.get((task, method))
+            points = [pooled.get((task, temperature_name(method, s))) for s in scales]
+            lines.append(f"| {task} | {NAMES[method]} | {_score(base)} | "
+                         + " | ".join(f"{_score(p)} | {_delta(p, base)}" for p in points) + " |")
+    return "\n".join(lines)
+
+
 RENDERERS = {"table1": render_table1, "fig3": render_fig3, "table2": render_table2, "fig5": render_fig5,
-             "table4": render_table4}
+             "table4": render_table4, "temperature": render_temperature}
 
 
 def render(protocol: dict, table: str, tasks: list[str] | None = None) -> Path:

@@ -73,6 +73,7 @@ def reverse_step(
     eta: float = 0.0,
     prediction: str = "epsilon",
     clip_denoised: float | None = None,
+    noise_scale: float = 1.0,
     generator: torch.Generator | None = None,
     validate: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -83,8 +84,9 @@ def reverse_step(
     ``sampler="ddpm"`` samples the posterior ``q(x_{l'} | x_l, x0_hat)`` (any jump ``l - l'``);
     ``"ddim"`` takes the DDIM update with noise scale ``eta``. Positions whose level does not
     change are returned untouched. ``condition`` (e.g. first-state inpainting) is applied after
-    each guidance step and after the update. ``validate=False`` skips the level checks (host
-    syncs) for schedules known to be valid.
+    each guidance step and after the update. ``noise_scale`` multiplies the sampled noise (a
+    sampling temperature below 1 draws plans nearer the model's mode). ``validate=False`` skips
+    the level checks (host syncs) for schedules known to be valid.
     """
     condition = condition or (lambda z: z)
     batch_shape = x.shape[:-1]
@@ -113,7 +115,7 @@ def reverse_step(
         raise ValueError(f"unknown prediction {prediction!r}: expected 'epsilon' or 'x0'")
     if clip_denoised is not None:
         x0 = x0.clamp(-clip_denoised, clip_denoised)
-    noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    noise = noise_scale * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
     if sampler == "ddpm":
         mean, var = schedule.posterior(x0, x, levels, next_levels, validate)
         x_next = mean + var.sqrt() * noise

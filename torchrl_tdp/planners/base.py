@@ -44,6 +44,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         inverse_dynamics: when given, plans hold states only and actions are
             ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser).
         action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
+        noise_scale: the sampling temperature in ``(0, 1]``: every noise the planner draws (the
+            pure noise plans start from, each reverse step's) is multiplied by it. 1 samples the
+            model's distribution (Diffuser, TDP); below 1 draws plans nearer its mode (Decision
+            Diffuser's reference code samples at 0.5).
         deterministic_seed: seed of the noise under a deterministic exploration type.
         validate: check observations, carried state and rewards for NaN/inf at every call (one
             host sync each); set ``False`` on an accelerator once inputs are known to be clean.
@@ -79,6 +83,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         clip_denoised: float | None = None,
         inverse_dynamics: nn.Module | None = None,
         action_spec: TensorSpec | None = None,
+        noise_scale: float = 1.0,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
@@ -91,6 +96,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             raise ValueError(f"horizon and num_candidates must be >= 1, got horizon={horizon}, num_candidates={num_candidates}")
         if not 1 <= top_m <= num_candidates:
             raise ValueError(f"top_m must be in [1, num_candidates={num_candidates}], got {top_m}")
+        if not 0 < noise_scale <= 1:
+            raise ValueError(f"noise_scale must be in (0, 1], got {noise_scale}")
         for name, net in (("denoiser", denoiser), ("value_network", value_network)):
             net_steps = getattr(getattr(net, "encoder", None), "num_steps", None)
             if net_steps is not None and net_steps != schedule.num_steps:
@@ -111,6 +118,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.eta = eta
         self.prediction = prediction
         self.clip_denoised = clip_denoised
+        self.noise_scale = noise_scale
         self.observation_key = observation_key
         self.action_key = action_key
         self.is_init_key = is_init_key
@@ -300,7 +308,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
 
     # -- candidate denoising --------------------------------------------------------------
     def _noise(self, *shape: int, like: torch.Tensor) -> torch.Tensor:
-        return torch.randn(*shape, dtype=like.dtype, device=like.device, generator=self._generator)
+        return self.noise_scale * torch.randn(*shape, dtype=like.dtype, device=like.device, generator=self._generator)
 
     def _run_stages(
         self, x: torch.Tensor, stages: list[Stage], obs: torch.Tensor
@@ -324,7 +332,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                     self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
                     condition=condition, value_fn=self.value_network, guide=self.guide,
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
-                    clip_denoised=self.clip_denoised, generator=self._generator, validate=False,
+                    clip_denoised=self.clip_denoised, noise_scale=self.noise_scale, generator=self._generator,
+                    validate=False,
                 )
         return x, values
 

@@ -14,7 +14,7 @@ import collections
 import torch
 
 import torchrl_tdp
-from torchrl_tdp.envs import env_from_spec, make_env
+from torchrl_tdp.envs import close_env, env_from_spec, make_env
 
 
 def main(argv=None) -> dict:
@@ -31,7 +31,7 @@ def main(argv=None) -> dict:
         env = make_env(*env_from_spec(planner.eval_env_spec), primer_from=planner, observation_keys=planner.observation_keys)
         env.set_seed(0)
         td = env.rollout(args.steps, planner, break_when_any_done=False)
-        env.close()
+        close_env(env)
         calls = dict(collections.Counter(td["planner", "denoise_steps"].reshape(-1).tolist()))
         counts[ckpt] = calls
         print(f"{ckpt}: {'TDP_Inv' if planner.states_only else 'TDP'} K={planner.num_steps} kappa={planner.kappa} "

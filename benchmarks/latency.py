@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 from utils import make_eval_env  # noqa: E402
 
 from torchrl_tdp.diffusion import GuideConfig, condition_first_state, reverse_step  # noqa: E402
+from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models, make_planner, resolve_device  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
@@ -167,7 +168,7 @@ def main(argv=None) -> dict:
     env = make_eval_env(bundle, num_envs=n, primer_from=tdp)
     max_steps = bundle["eval_env_spec"].get("max_episode_steps") or 1000
     rollout = evaluate_planner(env, tdp, args.rollout_episodes, max_steps)
-    env.close()
+    close_env(env)
     replan_interval = rollout["replan_interval"]
     results["tdp_average"] = rollout["decision_latency_mean_s"]
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_tdp.envs.builders import env_from_spec, make_env
+from torchrl_tdp.envs.builders import close_env, env_from_spec, make_env
 from torchrl_tdp.loading import load_planner
 
 
@@ -42,7 +42,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int, episodes: int, s
         still_sq = still_sq + ((obs - reached) ** 2).sum(0)
         steps += obs.shape[0]
         lengths.append(obs.shape[0])
-        env.close()
+        close_env(env)
     plan_rms, still_rms = (plan_sq / steps).sqrt(), (still_sq / steps).sqrt()
     return {"interval": interval, "episodes": episodes, "episode_lengths": lengths, "steps": steps,
             "plan_rms": plan_rms.tolist(), "no_change_rms": still_rms.tolist(),

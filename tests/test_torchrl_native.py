@@ -12,7 +12,7 @@ from test_objectives import K as T_K
 from test_objectives import toy_segments
 from test_planners import ACT, OBS, make_diffuser, make_tdp
 from torchrl_tdp.data import SegmentDataset, flat_steps
-from torchrl_tdp.envs import PreviousReward
+from torchrl_tdp.envs import PreviousReward, close_env, make_env
 from torchrl_tdp.modules import TemporalUnet, ValueNetwork
 from torchrl_tdp.objectives import TemporalDiffusionLoss, ValueGuideLoss
 
@@ -215,3 +215,25 @@ def test_planner_on_cuda_with_env_on_cpu():
     torch.cuda.set_sync_debug_mode("warn")
     _refinement_syncs(planner)
     torch.cuda.set_sync_debug_mode(0)
+
+
+def test_closing_a_batched_env_keeps_the_thread_count(monkeypatch):
+    """torchrl's SerialEnv.close() raises torch's thread count (up to the count at torchrl's
+    import plus its workers): a one-thread job sharing cores then spins OpenMP threads."""
+    import torchrl
+
+    monkeypatch.setattr(torchrl, "_THREAD_POOL_INIT", 8)  # as on a machine with 8 cores
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        env = make_env("Pendulum-v1", num_envs=2)
+        env.reset()  # starts its workers
+        env.close()
+        assert torch.get_num_threads() > 1  # what torchrl does; if this fails, close_env may go
+        torch.set_num_threads(1)
+        env = make_env("Pendulum-v1", num_envs=2)
+        env.reset()
+        close_env(env)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)

@@ -56,7 +56,7 @@ def evaluate(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     import torch
 
-    from torchrl_tdp.envs import env_from_spec, make_env
+    from torchrl_tdp.envs import close_env, env_from_spec, make_env
     from torchrl_tdp.evaluation import evaluate_planner
     from torchrl_tdp.loading import load_planner
     from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
@@ -86,7 +86,7 @@ def evaluate(argv: list[str] | None = None) -> dict[str, Any]:
                    observation_keys=planner.observation_keys)
     result = evaluate_planner(env, planner, args.episodes, max_steps, planner.ref_scores, seed=args.seed or 0,
                               progress=f"evaluate {planner_name}")
-    env.close()
+    close_env(env)
     score = f"score {result['score_mean']:.1f} ± {result['score_se']:.1f}, " if "score_mean" in result else ""
     print(f"[tdp-evaluate] {args.model} {planner_name}: {score}return {result['return_mean']:.1f} over "
           f"{result['episodes']} episodes, {result['decisions_per_s']:.1f} decisions/s")

@@ -46,6 +46,7 @@ from utils import (  # noqa: E402
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.data import load_offline_data  # noqa: E402
+from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
 from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything, set_cpu_math  # noqa: E402
@@ -80,7 +81,7 @@ def _train(cfg: DictConfig) -> dict:
     action_spec = probe.action_spec_unbatched
     check_dimensions({"obs_dim": data.obs_dim, "action_dim": data.action_dim},
                      probe.observation_spec["observation"].shape[-1], action_spec.shape[-1], "the evaluation env")
-    probe.close()
+    close_env(probe)
     models = make_models(cfg, data.obs_dim, action_spec).to(device)
     loss, target_update = make_loss(cfg, models, action_spec)
     loss = loss.to(device)
@@ -195,7 +196,7 @@ def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device, episodes:
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         result = evaluate_planner(env, actor.to(device), episodes, max_steps, ref, seed=seed,
                                   progress=f"evaluate {cfg.algo.name}")
-    env.close()
+    close_env(env)
     return {**result, "max_steps": max_steps}
 
 

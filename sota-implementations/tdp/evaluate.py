@@ -37,6 +37,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_tdp.checkpoint import content_digest  # noqa: E402
+from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
@@ -106,7 +107,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
     probe = make_eval_env(bundle, num_envs=1)
     action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
-    probe.close()
+    close_env(probe)
     planners = make_planners(cfg, list(cfg.evaluate.planners), models, bundle, obs_norm, act_norm, action_spec,
                              device=dist_info.device)
     max_steps = cfg.evaluate.max_steps or spec.get("max_episode_steps") or 1000
@@ -134,7 +135,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         result = evaluate_planner(env, planner, episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,
                                   shard=(dist_info.rank, dist_info.world_size), store=store)
-        env.close()
+        close_env(env)
         result["seconds"] = time.perf_counter() - start
         results[name] = result
         if not main:

@@ -50,6 +50,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
@@ -241,7 +242,7 @@ def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int)
     max_steps = cfg.evaluate.max_steps or bundle["eval_env_spec"].get("max_episode_steps") or 1000
     ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
     result = evaluate_planner(env, planner, cfg.train.eval_episodes, max_steps, ref)
-    env.close()
+    close_env(env)
     if logger is not None:
         for key in ("return_mean", "score_mean", "decisions_per_s", "replan_interval"):
             if key in result:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+import torch
 from torchrl.envs import (
     CatTensors,
     Compose,
@@ -69,3 +70,13 @@ def env_from_spec(spec: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     if spec.get("max_episode_steps"):
         kwargs["max_episode_steps"] = spec["max_episode_steps"]
     return spec["id"], kwargs
+
+
+def close_env(env: EnvBase) -> None:
+    """``env.close()``, keeping the process's torch thread count: closing a torchrl batched env
+    (``SerialEnv`` too) sets it to up to the count at torchrl's import plus its workers, which
+    oversubscribes cores that one-thread jobs share (a BC run slowed 58 -> 8 steps/s after the
+    first learning-curve evaluation closed its 5-env ``SerialEnv``: libgomp spinning)."""
+    threads = torch.get_num_threads()
+    env.close()
+    torch.set_num_threads(threads)

@@ -210,6 +210,22 @@ def test_methods_select_a_sweep_or_one_of_its_points_and_unknown_names_are_refus
     assert "name no cell" in capsys.readouterr().err
 
 
+def test_the_harness_finds_the_datasets_where_make_keeps_them(monkeypatch, tmp_path):
+    """Without MINARI_DATASETS_PATH a direct ``run.py`` call would look in ~/.minari and make
+    every dataset again (15 min each); it uses the repo's .minari/, as the Makefile does."""
+    import os
+
+    import run
+
+    monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")  # renders an empty table there
+    monkeypatch.delenv("MINARI_DATASETS_PATH", raising=False)
+    run.main(["table2", "--render-only"])
+    assert os.environ["MINARI_DATASETS_PATH"] == str(ROOT / ".minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    run.main(["table2", "--render-only"])
+    assert os.environ["MINARI_DATASETS_PATH"] == str(tmp_path)  # a path the user set is kept
+
+
 def test_the_dataset_row_over_training_seeds_is_the_datasets_own_score():
     data = {"episodes": 490, "return_mean": 1416.7, "return_se": 18.7, "score_mean": 44.2, "score_se": 0.6,
             "fingerprint": "f6723e36a6845da6"}

@@ -20,12 +20,13 @@ process is computing is skipped and left to it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import TABLES, Runner, load_protocol, select_methods, table_cells, update_zoo  # noqa: E402
+from harness import ROOT, TABLES, Runner, load_protocol, select_methods, table_cells, update_zoo  # noqa: E402
 from render import render  # noqa: E402
 
 
@@ -41,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="print the missing cells' commands, run nothing")
     parser.add_argument("--protocol", type=Path, help="another protocol file (default: benchmarks/paper/protocol.yaml)")
     args = parser.parse_args(argv)
+    os.environ.setdefault("MINARI_DATASETS_PATH", str(ROOT / ".minari"))  # where `make` keeps the datasets made here
     protocol = load_protocol(args.protocol) if args.protocol else load_protocol()
     if args.table == "zoo":
         print(f"[paper] zoo: {', '.join(update_zoo(protocol)) or 'no finished planner cells'}")

@@ -60,6 +60,13 @@ def _paper(value) -> str:
     return "-" if value is None else (f"{value:.1f}" if isinstance(value, (int, float)) else str(value))
 
 
+def _finished(protocol: dict, table: str, tasks: list[str] | None) -> tuple[dict, list[str], dict]:
+    """``table``'s spec, its tasks (or ``tasks``) and its finished cells pooled by ``(task, name)``."""
+    spec = protocol["tables"][table]
+    tasks = tasks or spec["tasks"]
+    return spec, tasks, pool(table_cells(protocol, table, tasks))
+
+
 def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
     paper = load_paper_numbers()["table1"]
     spec = protocol["tables"]["table1"]
@@ -144,9 +151,7 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
 
 
 def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
-    spec = protocol["tables"]["fig3"]
-    tasks = tasks or spec["tasks"]
-    pooled = pool(table_cells(protocol, "fig3", tasks))
+    spec, tasks, pooled = _finished(protocol, "fig3", tasks)
     ns = spec["intervals"]
     lines = ["## Fig. 3 / 4: score vs fixed replanning interval n", "", DATA_NOTE, "",
              "| task | method | " + " | ".join(f"n = {n}" for n in ns) + " | automatic (TDP) |",
@@ -180,8 +185,7 @@ def _figure_lines(file: str, title: str, tasks: list[str], pooled: dict, draw, x
 
 def render_table2(protocol: dict, tasks: list[str] | None = None) -> str:
     paper = load_paper_numbers()["table2"]
-    tasks = tasks or protocol["tables"]["table2"]["tasks"]
-    pooled = pool(table_cells(protocol, "table2", tasks))
+    _, tasks, pooled = _finished(protocol, "table2", tasks)
     lines = ["## Table 2: candidate selection", "", DATA_NOTE, "",
              "| task | TDP_All | paper | TDP_Best | paper | TDP (top m) | paper | TDP_Best - TDP_All (paired) | TDP - TDP_Best (paired) |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -238,9 +242,7 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
 
 def render_table4(protocol: dict, tasks: list[str] | None = None) -> str:
     paper = load_paper_numbers()["table4"]
-    spec = protocol["tables"]["table4"]
-    tasks = tasks or spec["tasks"]
-    pooled = pool(table_cells(protocol, "table4", tasks))
+    spec, tasks, pooled = _finished(protocol, "table4", tasks)
     keep = spec["keep"]
     lines = ["## Table 4: minimal runtime keeping >= 95 % of Diffuser's score", "", DATA_NOTE,
              "Runtime: mean seconds per decision of the 5-env batch (1 thread) of the cheapest sweep point (fewest "
@@ -284,9 +286,7 @@ def _minimal_runtime(points: list[tuple[int, Pooled | None]], bar: float | None)
 
 
 def render_temperature(protocol: dict, tasks: list[str] | None = None) -> str:
-    spec = protocol["tables"]["temperature"]
-    tasks = tasks or spec["tasks"]
-    pooled = pool(table_cells(protocol, "temperature", tasks))
+    spec, tasks, pooled = _finished(protocol, "temperature", tasks)
     scales = spec["noise_scales"]
     lines = ["## Sampling temperature (not in the paper)", "", DATA_NOTE,
              "Each planner on its Table 1 model with every noise it draws multiplied by noise_scale (1: the model's "

@@ -1,8 +1,8 @@
 # Behaviour cloning by likelihood: a TanhNormal policy (256x256, std floored at 0.1) trained on the
 # dataset's actions by -log pi(a|s) (torchrl's BCLoss on a stochastic actor), evaluated at its
 # deterministic action (tanh of the Normal's mean); states normalized, lr 3e-4, batch 256, 50k
-# steps, as bc. It is CQL's BC phase on its own: that phase scored 103 on Hopper medium where MSE
-# BC scored 43 (REPRODUCTION.md claim 9), so it is the behaviour-cloning bar a planner must clear.
+# steps, as bc. Not CQL's BC phase (that one adds CQL's entropy term alpha * log pi). On Hopper
+# medium it scores 50.0 at 50k steps, and 44-86 from one checkpoint to the next (REPRODUCTION.md claim 9).
 name: bc_nll
 actor: tanh_normal
 hidden_sizes: [256, 256]

@@ -28,6 +28,8 @@ train:
 evaluate:
   episodes: 15           # 3 rounds of 5 envs: 3 evaluation seeds (seed + 1000 r), as the planners' evaluation
   num_envs: 5
+  checkpoints: 5         # the score: each episode's return averaged over the actors of the last 5 checkpoints,
+  checkpoint_spacing: 2500  # 2500 steps apart (one checkpoint's score swings with it: REPRODUCTION.md claim 9)
   max_steps: null        # default: the dataset's evaluation episode length
   out_dir: ${run_dir}/eval
 

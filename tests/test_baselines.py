@@ -12,7 +12,8 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "sota-implementations" / "baselines"
 TINY = ["algo.hidden_sizes=[16,16]", "train.batch_size=16", "train.log_every=5", "train.checkpoint_every=10",
-        "evaluate.episodes=2", "evaluate.num_envs=2", "evaluate.max_steps=15", "logger.backend=csv"]
+        "evaluate.episodes=2", "evaluate.num_envs=2", "evaluate.max_steps=15", "evaluate.checkpoints=2",
+        "evaluate.checkpoint_spacing=3", "logger.backend=csv"]
 
 
 def _utils():
@@ -43,6 +44,8 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     result = results["results"][algo]
     assert result["episodes"] == 2 and len(result["returns"]) == 2
     assert "score_mean" in result and "denoise_steps_per_decision" not in result  # a policy, not a planner
+    assert result["checkpoints"] == [9, 12] and sorted(result["per_checkpoint"]) == ["12", "9"]
+    assert sorted(p.name for p in (run_dir / "actors").iterdir()) == ["step_12.pt", "step_9.pt"]
     bundle = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert bundle["step"] == 12 and bundle["algo"]["name"] == algo
     assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc", "bc_nll"))
@@ -66,6 +69,27 @@ def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hoppe
     with pytest.raises(subprocess.CalledProcessError) as err:
         _run(tmp_path, "bc", "train.steps=30", "algo.actor_lr=1e-2")
     assert b"was trained with algo" in err.value.stderr
+
+
+def test_the_score_averages_the_last_checkpoints_actors(hopper_data, tmp_path):
+    run_dir = _run(tmp_path, "bc", "train.steps=12", "algo.actor_lr=1e-2")
+    result = json.loads((run_dir / "eval" / "results.json").read_text())["results"]["bc"]
+    own = [result["per_checkpoint"][s]["return_mean"] for s in ("9", "12")]
+    assert own[0] != own[1]  # each checkpoint's own actor was evaluated, not the final one twice
+    assert result["return_mean"] == pytest.approx(sum(own) / 2)
+    actors = [torch.load(run_dir / "actors" / f"step_{s}.pt", weights_only=True) for s in (9, 12)]
+    final = torch.load(run_dir / "checkpoint.pt", weights_only=True)["models"]
+    assert [a["step"] for a in actors] == [9, 12]
+    for key, value in actors[1]["models"]["actor"].items():  # the last actor is the final checkpoint's
+        torch.testing.assert_close(value, final[f"actor_network_params.{key}"] if f"actor_network_params.{key}" in final
+                                   else final[f"actor_network.{key}"])
+
+
+def test_a_finished_run_without_the_averaged_actors_is_refused(hopper_data, tmp_path):
+    _run(tmp_path, "bc", "train.steps=12", "evaluate.checkpoints=1")
+    with pytest.raises(subprocess.CalledProcessError) as err:
+        _run(tmp_path, "bc", "train.steps=12", "evaluate.checkpoints=3")
+    assert b"lacks the actors of steps [6, 9]" in err.value.stderr
 
 
 def test_bc_loss_decreases_on_the_data(hopper_data):
@@ -127,7 +151,8 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
 @pytest.mark.parametrize("override, message", [
     ("algo.expectile=1.5", "algo.expectile"), ("algo.actor=deterministic", "algo.actor"),
     ("algo.hidden_sizes=[]", "algo.hidden_sizes"), ("train.steps=0", "train.steps"),
-    ("algo.reward_normalization=max", "reward_normalization"),
+    ("algo.reward_normalization=max", "reward_normalization"), ("evaluate.checkpoints=0", "evaluate.checkpoints"),
+    ("evaluate.checkpoints=21", "reach back past step 0"),
 ])
 def test_bad_settings_are_refused_by_name(override, message):
     with pytest.raises(ValueError, match=message):

@@ -32,7 +32,7 @@ def protocol(tmp_path, monkeypatch):
     monkeypatch.setattr(torchrl_tdp.zoo, "ZOO", tmp_path / "no-zoo")  # the committed models are not these tiny ones
     p = copy.deepcopy(harness.load_protocol())
     p["train"]["planner_steps"] = {"default": 4}
-    p["evaluate"].update(episodes=2, num_envs=2)
+    p["evaluate"].update(episodes=2, num_envs=2, baseline_checkpoints=2, baseline_checkpoint_spacing=2)
     p["calibration"]["episodes"] = 2
     p["tables"]["table1"].update(tasks=["hopper_medium"], methods=["data", "bc", "tdp"])
     p["seeds"] = {"default": [0]}
@@ -74,6 +74,16 @@ def test_table_cells_cover_the_protocol(protocol):
     assert calibration.dependencies()[0].steps == 90000
 
 
+def test_a_baseline_cell_averaged_over_other_checkpoints_is_stale(protocol):
+    bc = next(c for c in harness.table_cells(protocol, "table1") if c.name == "bc")
+    assert bc.checkpoints == 2 and bc.steps is None
+    assert harness.stale(bc, {"result": {"checkpoint_step": 6}}) == \
+        "averaged 1 checkpoint(s) (the protocol averages 2)"  # a result from before the averaging
+    assert harness.stale(bc, {"result": {"checkpoint_step": 6, "checkpoints": [4, 6]}}) is None
+    tdp = next(c for c in harness.table_cells(protocol, "table1") if c.name == "tdp")
+    assert tdp.checkpoints is None and "model of 3 steps" in harness.stale(tdp, {"result": {"checkpoint_step": 3}})
+
+
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     runner = harness.Runner(protocol, planner_overrides=PLANNER_TINY, baseline_overrides=BASELINE_TINY)
     cells = harness.table_cells(protocol, "table1")
@@ -85,6 +95,7 @@ def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):
     assert "seed=100000" in calibration["commands"][-1] and "seed=0" in tdp["commands"][-1]
     assert tdp["result"]["episodes"] == 2 and tdp["result"]["checkpoint_step"] == 4 and tdp["commit"]
     assert harness.read_cell(cells[0])["result"]["episodes"] >= 1  # the dataset's own episodes
+    assert harness.read_cell(cells[1])["result"]["checkpoints"] == [4, 6]  # BC: its last 2 actors, 2 steps apart
     sweep = next(c for c in harness.table_cells(protocol, "fig3") if c.name == "tdp_fixed@n=2")
     assert runner.run([sweep]) == (1, 0, 0)  # a sweep point's name ('@', '=') makes a valid hydra override
     assert harness.read_cell(sweep)["result"]["replan_interval"] <= 2
@@ -263,7 +274,7 @@ def test_a_failing_cell_is_reported_and_the_run_goes_on(protocol, hopper_data):
 def test_a_table4_sweep_stops_at_its_cheapest_point_that_keeps_95_percent(protocol):
     def write(name, score):
         harness.write_json_atomic(harness.method_cell(protocol, "hopper_medium", 0, "diffuser", name).path,
-                                  {"result": {"score_mean": score}})
+                                  {"result": {"score_mean": score, "checkpoint_step": 4}})
 
     assert harness.sweep_calls(protocol, "ddim@stride=4") == 5 and harness.sweep_calls(protocol, "warm_start@k=10") == 10
     assert harness.sweep_calls(protocol, "tdp_fixed@n=4") is None

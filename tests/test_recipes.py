@@ -345,6 +345,24 @@ def test_paired_difference_pairs_the_shared_first_episodes():
         paired_difference(a, {"returns": []})
 
 
+def test_averaging_checkpoints_averages_each_episode_over_them_and_stays_paired():
+    from torchrl_tdp.evaluation import average_checkpoints, paired_difference
+
+    def result(returns, length):
+        return {"returns": returns, "return_mean": sum(returns) / len(returns), "episode_length_mean": length,
+                "decision_latency_s": 0.01, "decisions_per_s": 100.0, "batch_envs": 2}
+
+    # checkpoint 20 runs episode 0 to 1000 steps (return 300) where checkpoint 10 falls (100)
+    out = average_checkpoints({20: result([300.0, 50.0], 500), 10: result([100.0, 50.0], 300)}, (0.0, 400.0))
+    assert out["checkpoints"] == [10, 20] and out["returns"] == [200.0, 50.0]
+    assert out["score_mean"] == pytest.approx(100 * 125.0 / 400) and out["episode_length_mean"] == 400
+    assert out["score_se"] == pytest.approx(100 * 75.0 / 400)  # std of (50, 12.5) score points / sqrt(2)
+    assert out["per_checkpoint"]["20"]["return_mean"] == 175.0
+    assert paired_difference(out, {"returns": [150.0, 50.0], "score_mean": 0}) == pytest.approx((6.25, 6.25))
+    with pytest.raises(ValueError, match="different numbers of episodes"):
+        average_checkpoints({1: result([1.0, 2.0], 9), 2: result([1.0], 9)})
+
+
 def test_a_smaller_env_batch_starts_its_envs_where_a_larger_one_does():
     from torchrl_tdp.envs import make_env
 

@@ -158,17 +158,13 @@ def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float,
         raise ValueError("no evaluation episodes: num_episodes must be >= 1")
     seconds = np.asarray([x for rec in records for x in rec["seconds"]])
     batch = records[0]["batch"]
-    returns_np = np.asarray(returns)
     result = {
-        "episodes": len(returns),
-        "return_mean": float(returns_np.mean()),
-        "return_se": float(returns_np.std(ddof=1) / math.sqrt(len(returns))) if len(returns) > 1 else 0.0,
+        **_return_stats(returns, ref_scores),
         "episode_length_mean": float(np.mean([x for rec in records for x in rec["lengths"]])),
         "decision_latency_s": float(np.median(seconds)),
         "decision_latency_mean_s": float(seconds.mean()),
         "decisions_per_s": float(batch * len(seconds) / seconds.sum()),
         "batch_envs": batch,
-        "returns": returns,
     }
     calls = [x for rec in records for x in rec["calls"]]
     if calls:
@@ -180,12 +176,51 @@ def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float,
         qs = torch.tensor(CRITERION_QUANTILES, dtype=criteria.dtype)
         result["criterion_quantiles"] = {f"q{round(100 * q)}": v for q, v in zip(CRITERION_QUANTILES,
                                                                                torch.quantile(criteria, qs).tolist())}
+    return result
+
+
+def _return_stats(returns: Sequence[float], ref_scores: tuple[float, float] | None) -> dict[str, Any]:
+    """Episodes, per-episode ``returns``, their mean and standard error, and the same in
+    normalized score (0-100) when ``ref_scores`` are given."""
+    returns_np = np.asarray(returns, dtype=float)
+    out: dict[str, Any] = {"episodes": len(returns_np), "return_mean": float(returns_np.mean()),
+                           "return_se": _se(returns_np), "returns": [float(x) for x in returns_np]}
     if ref_scores is not None:
         scores = normalized_score(returns_np, *ref_scores)
-        result["ref_scores"] = list(ref_scores)
-        result["score_mean"] = float(scores.mean())
-        result["score_se"] = float(scores.std(ddof=1) / math.sqrt(len(scores))) if len(scores) > 1 else 0.0
-    return result
+        out.update(ref_scores=list(ref_scores), score_mean=float(scores.mean()), score_se=_se(scores))
+    return out
+
+
+def _se(x: np.ndarray) -> float:
+    return float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
+
+
+def average_checkpoints(results: Mapping[int, dict[str, Any]],
+                        ref_scores: tuple[float, float] | None = None) -> dict[str, Any]:
+    """One result for several checkpoints of a run (``step -> result``, each evaluated on the
+    same evaluation seeds): episode ``i``'s return is the mean of episode ``i``'s returns over
+    the checkpoints, so the result stays paired with any other on those seeds, and its mean is
+    the expected score of a checkpoint drawn from them rather than of one. ``checkpoints``:
+    the steps; ``per_checkpoint``: each one's own mean score (or return)."""
+    if not results:
+        raise ValueError("no checkpoints to average")
+    steps = sorted(results)
+    counts = {len(results[s]["returns"]) for s in steps}
+    if len(counts) > 1:
+        raise ValueError(f"checkpoints {steps} ran different numbers of episodes ({sorted(counts)}): not paired")
+    returns = np.mean([results[s]["returns"] for s in steps], axis=0)
+    per_checkpoint = {str(s): {k: results[s][k] for k in ("return_mean", "score_mean", "score_se",
+                                                         "episode_length_mean") if k in results[s]}
+                      for s in steps}
+    return {
+        **_return_stats(returns, ref_scores),
+        "episode_length_mean": float(np.mean([results[s]["episode_length_mean"] for s in steps])),
+        "decision_latency_s": float(np.median([results[s]["decision_latency_s"] for s in steps])),
+        "decisions_per_s": float(np.median([results[s]["decisions_per_s"] for s in steps])),
+        "batch_envs": results[steps[0]]["batch_envs"],
+        "checkpoints": steps,
+        "per_checkpoint": per_checkpoint,
+    }
 
 
 def evaluate_planner(

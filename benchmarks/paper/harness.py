@@ -62,6 +62,7 @@ class Cell:
     calibrated threshold it gets (``quantile``: which one). ``algo``: a torchrl baseline.
     ``data``: the dataset's own returns. ``calibrate``: a calibration run of that criterion.
     ``steps``: the training steps a planner cell's model must have (``None``: any).
+    ``checkpoints``: how many of a baseline's last actor checkpoints its score averages.
     """
 
     task: str
@@ -76,6 +77,7 @@ class Cell:
     data: bool = False
     calibrate: str | None = None
     steps: int | None = None
+    checkpoints: int | None = None
 
     @property
     def id(self) -> str:
@@ -109,7 +111,8 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
     cell = Cell(task, seed, name or method, profile=spec.get("profile"), planner=spec.get("planner"),
                 calibrated=spec.get("calibrated"), algo=spec.get("algo"), data=bool(spec.get("data")),
                 quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None,
-                steps=planner_steps(protocol, task) if spec.get("profile") else None)
+                steps=planner_steps(protocol, task) if spec.get("profile") else None,
+                checkpoints=protocol["evaluate"]["baseline_checkpoints"] if spec.get("algo") else None)
     fields = {**asdict(cell), "overrides": tuple(overrides), **changes}
     return Cell(**fields)
 
@@ -245,16 +248,23 @@ def _stored(cell: Cell) -> dict | None:
     return json.loads(cell.path.read_text()) if cell.path.exists() else None
 
 
-def stale_steps(cell: Cell, payload: dict) -> int | None:
-    """The training steps of the model behind a stored planner cell when they are not ``cell.steps``."""
-    step = payload["result"].get("checkpoint_step")
-    return step if cell.steps is not None and step != cell.steps else None
+def stale(cell: Cell, payload: dict) -> str | None:
+    """Why a stored cell no longer is what the protocol asks (``None``: it is): a planner cell's model
+    trained for other steps than ``cell.steps``, a baseline's score over another number of checkpoints."""
+    result = payload["result"]
+    step = result.get("checkpoint_step")
+    if cell.steps is not None and step != cell.steps:
+        return f"evaluated on a model of {step} steps (the protocol trains {cell.steps})"
+    averaged = len(result.get("checkpoints", [step]))
+    if cell.checkpoints is not None and averaged != cell.checkpoints:
+        return f"averaged {averaged} checkpoint(s) (the protocol averages {cell.checkpoints})"
+    return None
 
 
 def read_cell(cell: Cell) -> dict | None:
     """The stored result of ``cell``; ``None`` when it is missing or stale."""
     payload = _stored(cell)
-    return None if payload is None or stale_steps(cell, payload) is not None else payload
+    return None if payload is None or stale(cell, payload) is not None else payload
 
 
 def commit() -> str:
@@ -344,11 +354,10 @@ class Runner:
                 return False
             stored = _stored(cell)
             if stored is not None:
-                stale = stale_steps(cell, stored)
-                if stale is None:  # finished by another process meanwhile
+                reason = stale(cell, stored)
+                if reason is None:  # finished by another process meanwhile
                     return True
-                print(f"[paper] {cell.id}: replacing its result, evaluated on a model of {stale} steps "
-                      f"(the protocol trains {cell.steps})")
+                print(f"[paper] {cell.id}: replacing its result, {reason}")
             start, code = time.perf_counter(), commit()  # the code the cell runs with, not the code at its end
             print(f"[paper] {cell.id} ...")
             result, commands = self._result(cell)
@@ -390,7 +399,9 @@ class Runner:
         command = self._exec([
             "sota-implementations/baselines/train.py", f"task={cell.task}", f"algo={cell.algo}", f"seed={cell.seed}",
             f"run_dir={self._rel(run_dir)}", f"train.threads={self.protocol['train']['threads']}",
-            f"evaluate.episodes={ev['episodes']}", f"evaluate.num_envs={ev['num_envs']}", *self.baseline_overrides])
+            f"evaluate.episodes={ev['episodes']}", f"evaluate.num_envs={ev['num_envs']}",
+            f"evaluate.checkpoints={ev['baseline_checkpoints']}",
+            f"evaluate.checkpoint_spacing={ev['baseline_checkpoint_spacing']}", *self.baseline_overrides])
         return self._read_eval(run_dir / "eval" / "results.json", cell.algo), [command]
 
     @staticmethod

@@ -11,6 +11,9 @@ evaluate:
   episodes: 15                # 3 rounds of 5 batched envs: 3 evaluation seeds (seed + 1000 r, r = 0, 1, 2)
   num_envs: 5
   threads: 1
+  baseline_checkpoints: 5     # a baseline's score: each episode's return averaged over its actors of the last 5
+  baseline_checkpoint_spacing: 2500   # checkpoints, 2500 steps apart (one checkpoint's score is a lottery:
+                              # likelihood BC's swings 44-86 from one to the next, REPRODUCTION.md claim 9)
 calibration:                  # replanning thresholds come from these rollouts, never from evaluation episodes
   episodes: 5
   seed_offset: 100000         # calibration rounds are seeded seed + 100000 + 1000 r: no evaluation round shares them

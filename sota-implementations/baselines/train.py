@@ -12,7 +12,9 @@ Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
 The evaluation (``<evaluate.out_dir>/results.json``, the same format and evaluation seeds as the
 planners' ``evaluate.py``) runs the actor's deterministic action on ``evaluate.num_envs``
 batched envs until ``evaluate.episodes`` episodes; ``train.eval_every`` adds a learning curve
-(``eval/score_mean`` every N steps on episodes of their own seeds).
+(``eval/score_mean`` every N steps on episodes of their own seeds). The score averages the actors of
+the last ``evaluate.checkpoints`` checkpoints (``evaluate.checkpoint_spacing`` steps apart, kept in
+``<run_dir>/actors/``) episode by episode: one checkpoint's score depends on which checkpoint it is.
 """
 from __future__ import annotations
 
@@ -41,13 +43,14 @@ from utils import (  # noqa: E402
     observation_stats,
     reward_scale,
     updates_targets,
+    evaluated_steps,
     validate_config,
 )
 
 from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.data import load_offline_data  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
-from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
+from torchrl_tdp.evaluation import average_checkpoints, evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
 from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything, set_cpu_math  # noqa: E402
 
@@ -66,9 +69,10 @@ def _train(cfg: DictConfig) -> dict:
     seed_everything(cfg.seed)
     run_dir, out_dir = Path(cfg.run_dir), Path(cfg.evaluate.out_dir)
     check_writable(out_dir)  # before training, not after it
-    ckpt_path = run_dir / "checkpoint.pt"
-    for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp"):  # left by a killed write
+    ckpt_path, actors_dir = run_dir / "checkpoint.pt", run_dir / "actors"
+    for stale in [*run_dir.glob(f".{ckpt_path.name}.*.tmp"), *actors_dir.glob(".*.tmp")]:  # left by a killed write
         stale.unlink(missing_ok=True)
+    actor_steps = evaluated_steps(cfg)
     device = resolve_device(cfg.device)
     data = load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
     fingerprint = data.fingerprint()
@@ -105,6 +109,12 @@ def _train(cfg: DictConfig) -> dict:
             schedule.load_state_dict(bundle["schedule"])
         torch.set_rng_state(bundle["rng_state"])
         step, logger_state = bundle["step"], bundle.get("logger")
+        missing = [s for s in actor_steps if s <= step and not actor_path(actors_dir, s).exists()]
+        if missing:
+            raise ValueError(f"checkpoint {ckpt_path} is at step {step} but {actors_dir} lacks the actors of steps "
+                             f"{missing} that the evaluation averages (evaluate.checkpoints={cfg.evaluate.checkpoints}, "
+                             f"evaluate.checkpoint_spacing={cfg.evaluate.checkpoint_spacing}): train again with "
+                             "train.resume=false (or another run_dir), or evaluate the steps it has")
         print(f"[baselines] resumed from {ckpt_path} at step {step}")
     logger = make_logger(cfg, f"baseline-{cfg.task.name}-{cfg.algo.name}-s{cfg.seed}", logger_state)
     if logger is not None and step == 0:
@@ -153,6 +163,12 @@ def _train(cfg: DictConfig) -> dict:
             if logger is not None:
                 for key, value in metrics.items():
                     logger.log_scalar(f"train/{key}", value, step=step)
+        if step in actor_steps:  # before the checkpoint: a run resumed past this step finds its actor
+            save_checkpoint(actor_path(actors_dir, step), {
+                "step": step, "config": OmegaConf.to_container(cfg, resolve=True),
+                "obs_dim": data.obs_dim, "action_dim": data.action_dim,
+                "models": {"actor": loss.actor_network.state_dict()},
+                "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale}})
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
         if cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < cfg.train.steps:
@@ -168,9 +184,15 @@ def _train(cfg: DictConfig) -> dict:
                       + (f", score {point['score_mean']:.1f}" if "score_mean" in point else ""))
         bar.update(1)
     bar.close()
-    result = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
+    per_step = {}
+    for at in actor_steps:  # the final step last: the actor ends as trained
+        loss.actor_network.load_state_dict(load_checkpoint(actor_path(actors_dir, at))["models"]["actor"])
+        per_step[at] = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
+    max_steps = per_step[step].pop("max_steps")
+    result = average_checkpoints(per_step, (data.ref_min_score, data.ref_max_score)
+                                 if data.ref_min_score is not None else None)
     (out_dir / "results.json").write_text(json.dumps(
-        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "step": step, "max_steps": result.pop("max_steps"),
+        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "step": step, "max_steps": max_steps,
          "results": {cfg.algo.name: result}}, indent=2))
     if logger is not None:
         for key in ("score_mean", "return_mean", "decisions_per_s"):
@@ -178,8 +200,14 @@ def _train(cfg: DictConfig) -> dict:
                 logger.log_scalar(f"eval/{key}", result[key], step=step)
     close_logger(logger)
     score = f"score {result['score_mean']:.1f} ± {result['score_se']:.1f}, " if "score_mean" in result else ""
-    print(f"[baselines] {cfg.algo.name}: {score}return {result['return_mean']:.1f} over {result['episodes']} episodes")
+    print(f"[baselines] {cfg.algo.name}: {score}return {result['return_mean']:.1f} over {result['episodes']} episodes, "
+          f"averaged over the actors of steps {actor_steps}")
     return result
+
+
+def actor_path(actors_dir: Path, step: int) -> Path:
+    """Where the actor of training step ``step`` is kept for the final evaluation."""
+    return actors_dir / f"step_{step}.pt"
 
 
 def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device, episodes: int | None = None,

@@ -31,7 +31,8 @@ COMMON_RULES = {
     "train.steps": integer(1), "train.batch_size": integer(1), "train.log_every": integer(1),
     "train.checkpoint_every": integer(1), "train.threads": integer(1), "train.eval_every": integer(0),
     "train.eval_episodes": integer(1),
-    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
+    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "evaluate.checkpoints": integer(1),
+    "evaluate.checkpoint_spacing": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
 }
 CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": number(0, 1, low_open=True),
                 "algo.tau": number(0, 1, low_open=True)}
@@ -66,6 +67,17 @@ def validate_config(cfg: DictConfig) -> None:
     check_rules(cfg, {**COMMON_RULES, **ALGO_RULES[cfg.algo.name]})
     if cfg.evaluate.max_steps is not None and not integer(1)[0](cfg.evaluate.max_steps):
         raise ValueError(f"config evaluate.max_steps={cfg.evaluate.max_steps!r} is invalid: expected null or an integer >= 1")
+    if (cfg.evaluate.checkpoints - 1) * cfg.evaluate.checkpoint_spacing >= cfg.train.steps:
+        raise ValueError(f"config evaluate.checkpoints={cfg.evaluate.checkpoints} x evaluate.checkpoint_spacing="
+                         f"{cfg.evaluate.checkpoint_spacing} reach back past step 0 of train.steps={cfg.train.steps}: "
+                         "fewer or closer checkpoints")
+
+
+def evaluated_steps(cfg: DictConfig) -> list[int]:
+    """The training steps whose actors the final evaluation averages: the last
+    ``evaluate.checkpoints``, ``evaluate.checkpoint_spacing`` apart, ending at ``train.steps``."""
+    last, spacing = cfg.train.steps, cfg.evaluate.checkpoint_spacing
+    return [last - i * spacing for i in reversed(range(cfg.evaluate.checkpoints))]
 
 
 def observation_stats(data: OfflineData) -> tuple[torch.Tensor, torch.Tensor]:

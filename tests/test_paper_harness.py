@@ -221,6 +221,19 @@ def test_methods_select_a_sweep_or_one_of_its_points_and_unknown_names_are_refus
     assert "name no cell" in capsys.readouterr().err
 
 
+def test_run_py_replaces_a_stale_cell(monkeypatch, tmp_path, capsys):
+    import run
+
+    monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(harness, "RUNS", tmp_path / "runs")
+    bc = harness.method_cell(harness.load_protocol(), "hopper_medium", 0, "bc")
+    harness.write_json_atomic(bc.path, {"result": {"checkpoint_step": 50000, "returns": [1.0]}})  # one checkpoint
+    run.main(["table1", "--tasks", "hopper_medium", "--seeds", "0", "--methods", "bc", "--dry-run"])
+    out = capsys.readouterr().out
+    assert "0 of 1 cells done" in out and "replacing its result, averaged 1 checkpoint(s)" in out
+    assert "evaluate.checkpoints=5" in out
+
+
 def test_the_harness_finds_the_datasets_where_make_keeps_them(monkeypatch, tmp_path):
     """Without MINARI_DATASETS_PATH a direct ``run.py`` call would look in ~/.minari and make
     every dataset again (15 min each); it uses the repo's .minari/, as the Makefile does."""

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import ROOT, TABLES, Runner, load_protocol, select_methods, table_cells, update_zoo  # noqa: E402
+from harness import ROOT, TABLES, Runner, load_protocol, read_cell, select_methods, table_cells, update_zoo  # noqa: E402
 from render import render  # noqa: E402
 
 
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.methods:
                 cells = select_methods(cells, args.methods)
             runner = Runner(protocol, dry_run=args.dry_run)
-            missing = [c for c in cells if not c.path.exists()]
+            missing = [c for c in cells if read_cell(c) is None]  # missing, or stale: replaced
             print(f"[paper] {table}: {len(cells) - len(missing)} of {len(cells)} cells done")
             done, busy, failed = runner.run(missing)
             skipped += busy + failed

@@ -81,13 +81,15 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
             lines += [f"### {task}: {NOT_RUN}", ""]
             continue
         seeds = sorted({seed for m, p in rows.items() if p and m != "data" for seed in p.seeds})
+        bc = _stronger_bc(rows)
         lines += [f"### {task} (training seeds {seeds})", "",
+                  *([f"Δ vs BC: against {NAMES[bc]}, the higher-scoring BC here.", ""] if bc else []),
                   "| method | ours: score ± se | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser | decisions/s "
                   "| calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|"]
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             lines.append(
-                f"| {NAMES.get(m, m)} | {_score(p)} | {episodes} | {_delta(p, rows.get('bc'))} | "
+                f"| {NAMES.get(m, m)} | {_score(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
                 f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "
                 f"{_num(p and p.mean('decisions_per_s'), '.2f')} | "
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
@@ -99,6 +101,12 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                        "", width=1.0 + 0.55 * len(spec["methods"]))
         lines += [f"![Table 1]({path.name})", ""]
     return "\n".join(lines)
+
+
+def _stronger_bc(rows: dict[str, Pooled | None]) -> str | None:
+    """Of the measured BC rows (MSE, likelihood), the one of the higher mean score: the bar a planner must clear."""
+    measured = [m for m in ("bc", "bc_nll") if rows.get(m)]
+    return max(measured, key=lambda m: rows[m].mean_se()[0]) if measured else None
 
 
 def _bars(ax, task: str, methods: list[str], pooled: dict, paper: dict) -> None:

@@ -86,16 +86,20 @@ def test_a_baseline_cell_averaged_over_other_checkpoints_is_stale(protocol):
 
 def test_table1s_delta_vs_bc_pairs_with_the_higher_scoring_bc(protocol):
     protocol["tables"]["table1"]["methods"] = ["bc", "bc_nll", "tdp"]
-    for method, returns in [("bc", [10.0, 20.0]), ("bc_nll", [30.0, 50.0]), ("tdp", [40.0, 70.0])]:
-        cell = harness.method_cell(protocol, "hopper_medium", 0, method)
+    protocol["seeds"]["hopper_medium"] = [0, 1]
+    for method, seed, returns in [("bc", 0, [10.0, 20.0]), ("bc_nll", 0, [30.0, 50.0]), ("tdp", 0, [40.0, 70.0]),
+                                  ("bc_nll", 1, [60.0, 60.0])]:
+        cell = harness.method_cell(protocol, "hopper_medium", seed, method)
         harness.write_json_atomic(cell.path, {"result": {
             "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
             "checkpoints": list(range(cell.checkpoints or 1))}})
     text = render.render_table1(protocol)
     assert "Δ vs BC: against BC (torchrl BCLoss, likelihood), the higher-scoring BC here." in text
-    delta = {line.split("|")[1].strip(): line.split("|")[4].strip() for line in text.splitlines() if line.startswith("| ")}
+    delta = {line.split("|")[1].strip(): line.split("|")[5].strip() for line in text.splitlines() if line.startswith("| ")}
     assert delta["TDP"] == "+15.0 ± 5.0" and delta["BC (torchrl BCLoss, MSE)"] == "-25.0 ± 5.0"
     assert delta["BC (torchrl BCLoss, likelihood)"] == "-"
+    by_seed = {line.split("|")[1].strip(): line.split("|")[3].strip() for line in text.splitlines() if line.startswith("| ")}
+    assert by_seed["BC (torchrl BCLoss, likelihood)"] == "40.0 / 60.0" and by_seed["TDP"] == "-"  # one seed: no split
 
 
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):

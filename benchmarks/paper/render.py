@@ -45,6 +45,14 @@ def _score(p: Pooled | None) -> str:
     return f"{mean:.1f} ± {se:.1f}"
 
 
+def _by_seed(p: Pooled | None) -> str:
+    """Each training seed's own mean score, in seed order (``-`` for one seed or the dataset's row):
+    how far apart two trainings land, which the episodes' standard error does not show."""
+    if p is None or len(p.seeds) < 2 or all("returns" not in r for r in p.results):
+        return "-"
+    return " / ".join(f"{Pooled([r]).scores().mean():.1f}" for r in p.results)
+
+
 def _delta(a: Pooled | None, b: Pooled | None) -> str:
     if a is None or b is None or a is b:
         return "-"
@@ -84,12 +92,12 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
         bc = _stronger_bc(rows)
         lines += [f"### {task} (training seeds {seeds})", "",
                   *([f"Δ vs BC: against {NAMES[bc]}, the higher-scoring BC here.", ""] if bc else []),
-                  "| method | ours: score ± se | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser | decisions/s "
-                  "| calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| method | ours: score ± se | by seed | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser "
+                  "| decisions/s | calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             lines.append(
-                f"| {NAMES.get(m, m)} | {_score(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
+                f"| {NAMES.get(m, m)} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
                 f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "
                 f"{_num(p and p.mean('decisions_per_s'), '.2f')} | "
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "

@@ -92,17 +92,26 @@ def test_a_finished_run_without_the_averaged_actors_is_refused(hopper_data, tmp_
     assert b"lacks the actors of steps [6, 9]" in err.value.stderr
 
 
-def test_bc_loss_decreases_on_the_data(hopper_data):
-    utils = _utils()
+def _built(*overrides):
+    """The recipe's parts for ``overrides``, as ``train.py`` builds them: (utils, cfg, replay buffer of
+    ``train.batch_size``, models, loss, target updater)."""
     from torchrl_tdp.data import load_offline_data
+    from torchrl_tdp.envs import close_env
 
-    cfg = _cfg("algo=bc", "algo.hidden_sizes=[32,32]", "train.batch_size=64")
+    utils, cfg = _utils(), _cfg(*overrides)
     data = load_offline_data(cfg.dataset.spec)
     loc, scale = utils.observation_stats(data)
-    buffer = utils.make_replay_buffer(data, 64, loc, scale, 1.0)
+    buffer = utils.make_replay_buffer(data, cfg.train.batch_size, loc, scale, utils.reward_scale(cfg, data))
     env = utils.make_eval_env(data, 1, loc, scale)
-    models = utils.make_models(cfg, data.obs_dim, env.action_spec_unbatched)
-    loss, target = utils.make_loss(cfg, models, env.action_spec_unbatched)
+    spec = env.action_spec_unbatched
+    close_env(env)
+    models = utils.make_models(cfg, data.obs_dim, spec)
+    loss, target = utils.make_loss(cfg, models, spec)
+    return utils, cfg, buffer, models, loss, target
+
+
+def test_bc_loss_decreases_on_the_data(hopper_data):
+    utils, cfg, buffer, _, loss, target = _built("algo=bc", "algo.hidden_sizes=[32,32]", "train.batch_size=64")
     optimizer = utils.make_optimizers(cfg, loss)["actor"]
     assert target is None
     batch = buffer.sample()
@@ -115,16 +124,8 @@ def test_bc_loss_decreases_on_the_data(hopper_data):
 
 
 def test_likelihood_bc_minimizes_the_actors_negative_log_likelihood_of_the_data_actions(hopper_data):
-    utils = _utils()
-    from torchrl_tdp.data import load_offline_data
-
-    cfg = _cfg("algo=bc_nll", "algo.hidden_sizes=[16,16]")
-    data = load_offline_data(cfg.dataset.spec)
-    loc, scale = utils.observation_stats(data)
-    batch = utils.make_replay_buffer(data, 32, loc, scale, 1.0).sample()
-    spec = utils.make_eval_env(data, 1, loc, scale).action_spec_unbatched
-    models = utils.make_models(cfg, data.obs_dim, spec)
-    loss, _ = utils.make_loss(cfg, models, spec)
+    _, _, buffer, models, loss, _ = _built("algo=bc_nll", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    batch = buffer.sample()
     nll = -models["actor"].get_dist(batch.clone()).log_prob(batch["action"]).mean()
     torch.testing.assert_close(loss(batch)["loss_bc"], nll)  # not the MSE of a sampled action
 
@@ -170,16 +171,7 @@ def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hoppe
     """The recipe sums the loss terms into one backward (torchrl's recipes step each part after
     its own): that is only the same update if no term reaches another part's parameters, e.g.
     CQL's penalty or the Q loss the actor through the sampled actions."""
-    utils = _utils()
-    from torchrl_tdp.data import load_offline_data
-
-    cfg = _cfg(f"algo={algo}", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
-    data = load_offline_data(cfg.dataset.spec)
-    loc, scale = utils.observation_stats(data)
-    buffer = utils.make_replay_buffer(data, 32, loc, scale, utils.reward_scale(cfg, data))
-    spec = utils.make_eval_env(data, 1, loc, scale).action_spec_unbatched
-    models = utils.make_models(cfg, data.obs_dim, spec)
-    loss, _ = utils.make_loss(cfg, models, spec)
+    utils, cfg, buffer, _, loss, _ = _built(f"algo={algo}", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
     torch.manual_seed(0)
     step = max(cfg.algo.get("bc_steps", 0) + 1, cfg.algo.get("policy_update_delay", 1))  # the actor's own objective
     terms = {k: v for k, v in utils.loss_terms(cfg, loss, buffer.sample(), step).items() if k.startswith("loss_")}

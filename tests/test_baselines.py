@@ -180,13 +180,22 @@ def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hoppe
     critic = list(loss.qvalue_network_params.flatten_keys().values())
     if algo == "iql":
         critic += list(loss.value_network_params.flatten_keys().values())
+    if algo == "cql":  # a large Lagrange multiplier, where its term's reach into Q would show
+        with torch.no_grad():
+            loss.log_alpha_prime.fill_(2.0)
+        terms = {k: v for k, v in utils.loss_terms(cfg, loss, buffer.sample(), step).items() if k.startswith("loss_")}
 
     def grads(total, params):
         return torch.autograd.grad(total, [p for p in params if p.requires_grad], retain_graph=True, allow_unused=True)
 
     summed = sum(terms.values())
-    others = sum(v for k, v in terms.items() if k != "loss_actor")
+    temperatures = ("loss_alpha", "loss_alpha_prime")  # CQL's entropy temperature and Lagrange multiplier
+    critics_own = sum(v for k, v in terms.items() if k != "loss_actor" and k not in temperatures)
     for full, own in zip(grads(summed, actor), grads(terms["loss_actor"], actor)):
         torch.testing.assert_close(full, own)
-    for full, own in zip(grads(summed, critic), grads(others, critic)):
-        torch.testing.assert_close(full, own)
+    for full, own in zip(grads(summed, critic), grads(critics_own, critic)):
+        torch.testing.assert_close(full, own)  # Q by its TD loss and CQL's penalty only
+    if algo == "cql":
+        for name in temperatures:
+            param = loss.log_alpha if name == "loss_alpha" else loss.log_alpha_prime
+            torch.testing.assert_close(grads(summed, [param])[0], grads(terms[name], [param])[0])

@@ -5,6 +5,9 @@
 # 40 % of the steps (policy_eval_start 40k of 100k). Published: 100k steps; 30k fit a 2-core CPU
 # (~9 steps/s on one thread). The CQL paper's own setting (alpha 5.0 fixed, 3x256, batch 256) fell
 # to 5.7 on Hopper medium within 10k steps, unstable along the way (REPRODUCTION.md claim 9).
+# torchrl's CQLLoss learns the Lagrange multiplier alpha' without weighting Q's penalty by it (its
+# loss_cql is min_q_weight x the penalty), so Q's penalty weight stays min_q_weight, as in torchrl's
+# recipe; the recipe keeps alpha''s term from training Q (sota-implementations/baselines/utils.py).
 name: cql
 actor: tanh_normal
 hidden_sizes: [256, 256]

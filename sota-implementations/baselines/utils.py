@@ -213,7 +213,11 @@ def loss_terms(cfg: DictConfig, loss: LossModule, batch: TensorDict, step: int) 
 
     IQL: actor, Q and value losses. CQL: Q plus the conservative penalty, the entropy
     temperature, and the actor by behaviour cloning for ``bc_steps`` steps, then by SAC's
-    objective. TD3+BC: the Q loss at every step, the actor every ``policy_update_delay`` steps.
+    objective; the Lagrange multiplier alpha' learns from the penalty without training Q by it
+    (summed into one backward, ``CQLLoss``'s ``loss_alpha_prime`` would push Q by -alpha' times the
+    penalty's gradient, widening the gap it should close; torchrl's recipe drops that gradient by
+    zeroing Q's before Q's own backward). TD3+BC: the Q loss at every step, the actor every
+    ``policy_update_delay`` steps.
     """
     name = cfg.algo.name
     if name == "td3bc":
@@ -228,8 +232,9 @@ def loss_terms(cfg: DictConfig, loss: LossModule, batch: TensorDict, step: int) 
         actor = out["loss_actor_bc"] if step <= cfg.algo.bc_steps else out["loss_actor"]
         terms = {"loss_actor": actor, "loss_qvalue": out["loss_qvalue"], "loss_cql": out["loss_cql"],
                  "loss_alpha": out["loss_alpha"], "alpha": out["alpha"]}
-        if cfg.algo.with_lagrange:
-            terms["loss_alpha_prime"] = out["loss_alpha_prime"]
+        if cfg.algo.with_lagrange:  # on the penalties detached: CQLLoss's own term reaches Q, as -alpha' x the penalty
+            gaps = batch.select(loss.tensor_keys.cql_q1_loss, loss.tensor_keys.cql_q2_loss).detach()
+            terms["loss_alpha_prime"] = loss.alpha_prime_loss(gaps)[0].mean()
         return terms
     return {k: out[k] for k in out.keys() if k.startswith("loss_")}
 

@@ -12,8 +12,8 @@ evaluate:
   num_envs: 5
   threads: 1
   baseline_checkpoints: 5     # a baseline's score: each episode's return averaged over its actors of the last 5
-  baseline_checkpoint_spacing: 2500   # checkpoints, 2500 steps apart (one checkpoint's score is a lottery:
-                              # likelihood BC's swings 44-86 from one to the next, REPRODUCTION.md claim 9)
+  baseline_checkpoint_spacing: 2500   # checkpoints, 2500 steps apart (one checkpoint's score depends on which
+                              # checkpoint it is: REPRODUCTION.md claim 9)
 calibration:                  # replanning thresholds come from these rollouts, never from evaluation episodes
   episodes: 5
   seed_offset: 100000         # calibration rounds are seeded seed + 100000 + 1000 r: no evaluation round shares them

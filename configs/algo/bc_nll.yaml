@@ -2,7 +2,7 @@
 # dataset's actions by -log pi(a|s) (torchrl's BCLoss on a stochastic actor), evaluated at its
 # deterministic action (tanh of the Normal's mean); states normalized, lr 3e-4, batch 256, 50k
 # steps, as bc. Not CQL's BC phase (that one adds CQL's entropy term alpha * log pi). On Hopper
-# medium it scores 50.0 at 50k steps, and 44-86 from one checkpoint to the next (REPRODUCTION.md claim 9).
+# medium: 49.5 over its last 5 checkpoints (43.9-54.2 each; REPRODUCTION.md claim 9).
 name: bc_nll
 actor: tanh_normal
 hidden_sizes: [256, 256]

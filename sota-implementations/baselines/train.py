@@ -32,6 +32,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    evaluated_steps,
     is_finite,
     loss_terms,
     make_actor_schedule,
@@ -43,7 +44,6 @@ from utils import (  # noqa: E402
     observation_stats,
     reward_scale,
     updates_targets,
-    evaluated_steps,
     validate_config,
 )
 

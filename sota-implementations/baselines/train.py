@@ -120,15 +120,18 @@ def _train(cfg: DictConfig) -> dict:
     if logger is not None and step == 0:
         logger.log_hparams(cfg)
 
+    run_fields = {  # what every bundle of this run (checkpoint, kept actor) says of the run
+        "config": OmegaConf.to_container(cfg, resolve=True), "obs_dim": data.obs_dim, "action_dim": data.action_dim,
+        "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale},
+    }
+
     def checkpoint(at_step: int) -> None:
         save_checkpoint(ckpt_path, {
-            "step": at_step, "config": OmegaConf.to_container(cfg, resolve=True),
-            "algo": OmegaConf.to_container(cfg.algo, resolve=True),
-            "obs_dim": data.obs_dim, "action_dim": data.action_dim, "models": loss.state_dict(),
+            "step": at_step, **run_fields, "algo": OmegaConf.to_container(cfg.algo, resolve=True),
+            "models": loss.state_dict(),
             "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
             "schedule": schedule.state_dict() if schedule is not None else None,
             "rng_state": torch.get_rng_state(),
-            "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale},
             "dataset_id": data.dataset_id, "dataset_fingerprint": fingerprint,
             "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
             "eval_env_spec": data.eval_env_spec,
@@ -164,11 +167,8 @@ def _train(cfg: DictConfig) -> dict:
                 for key, value in metrics.items():
                     logger.log_scalar(f"train/{key}", value, step=step)
         if step in actor_steps:  # before the checkpoint: a run resumed past this step finds its actor
-            save_checkpoint(actor_path(actors_dir, step), {
-                "step": step, "config": OmegaConf.to_container(cfg, resolve=True),
-                "obs_dim": data.obs_dim, "action_dim": data.action_dim,
-                "models": {"actor": loss.actor_network.state_dict()},
-                "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale}})
+            save_checkpoint(actor_path(actors_dir, step),
+                            {"step": step, **run_fields, "models": {"actor": loss.actor_network.state_dict()}})
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
         if cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < cfg.train.steps:

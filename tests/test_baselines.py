@@ -199,3 +199,32 @@ def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hoppe
         for name in temperatures:
             param = loss.log_alpha if name == "loss_alpha" else loss.log_alpha_prime
             torch.testing.assert_close(grads(summed, [param])[0], grads(terms[name], [param])[0])
+
+
+@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc"])
+def test_the_q_diagnostics_read_the_losses_own_critics(hopper_data, algo):
+    """``q_data`` is the smaller critic's Q of the data actions, as the loss itself predicts them;
+    ``q_policy`` the same at the actor's deterministic actions."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    utils, _, buffer, _, loss, _ = _built(f"algo={algo}", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    torch.manual_seed(0)
+    batch = buffer.sample()
+    key = loss.tensor_keys.state_action_value
+
+    def smaller_q(data):
+        inputs = data.select("observation", "action")
+        if hasattr(loss, "_vmap_qvalue_networkN0"):  # torchrl's own batched forward over the critics
+            q = loss._vmap_qvalue_networkN0(inputs, loss.qvalue_network_params)[key]
+        else:
+            stacked = inputs.expand(loss.num_qvalue_nets, *data.batch_size)
+            q = loss._vmap_qvalue_network00(stacked, loss.qvalue_network_params)[key]
+        return float(q.min(0).values.mean())
+
+    diagnostics = utils.q_diagnostics(loss, batch)
+    assert diagnostics["q_data"] == pytest.approx(smaller_q(batch), rel=1e-5)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        on_policy = batch.clone().set("action", loss.actor_network(batch.select("observation"))["action"])
+    assert diagnostics["q_policy"] == pytest.approx(smaller_q(on_policy), rel=1e-5)
+    assert diagnostics["q_policy"] != pytest.approx(diagnostics["q_data"])
+    assert diagnostics["q_policy_minus_data"] == pytest.approx(diagnostics["q_policy"] - diagnostics["q_data"])

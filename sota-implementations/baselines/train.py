@@ -32,6 +32,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
+    BC_ALGOS,
     evaluated_steps,
     is_finite,
     loss_terms,
@@ -42,6 +43,7 @@ from utils import (  # noqa: E402
     make_optimizers,
     make_replay_buffer,
     observation_stats,
+    q_diagnostics,
     reward_scale,
     updates_targets,
     validate_config,
@@ -161,6 +163,8 @@ def _train(cfg: DictConfig) -> dict:
         if step % cfg.train.log_every == 0 or step == cfg.train.steps:
             metrics = {k: float(v.detach()) for k, v in terms.items()}
             metrics["steps_per_s"] = window_steps / (time.perf_counter() - window_start)
+            if cfg.algo.name not in BC_ALGOS:
+                metrics.update(q_diagnostics(loss, batch))
             window_start, window_steps = time.perf_counter(), 0
             bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items() if k in ("loss_actor", "loss_qvalue", "loss_bc")})
             if logger is not None:

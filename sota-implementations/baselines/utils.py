@@ -14,7 +14,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 from torchrl.envs import Compose, EnvBase, ObservationNorm, RewardScaling
-from torchrl.envs.utils import ExplorationType
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
 from torchrl.objectives import BCLoss, CQLLoss, IQLLoss, LossModule, SoftUpdate, TD3BCLoss
 
@@ -237,6 +237,24 @@ def loss_terms(cfg: DictConfig, loss: LossModule, batch: TensorDict, step: int) 
             terms["loss_alpha_prime"] = loss.alpha_prime_loss(gaps)[0].mean()
         return terms
     return {k: out[k] for k in out.keys() if k.startswith("loss_")}
+
+
+def q_diagnostics(loss: LossModule, batch: TensorDict) -> dict[str, float]:
+    """The batch's mean Q (the smaller of the critics) at its data actions (``q_data``) and at the
+    actor's deterministic actions on the same states (``q_policy``): ``q_policy`` far above
+    ``q_data`` is a critic overestimating the actions the data do not hold."""
+    obs = batch.select("observation")
+    key = loss.tensor_keys.state_action_value
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = {"q_data": batch["action"], "q_policy": loss.actor_network(obs.clone())["action"]}
+        values = {}
+        for name, action in actions.items():
+            qs = []
+            for i in range(loss.num_qvalue_nets):
+                with loss.qvalue_network_params[i].to_module(loss.qvalue_network):
+                    qs.append(loss.qvalue_network(obs.clone().set("action", action))[key])
+            values[name] = float(torch.stack(qs).min(0).values.mean())
+    return {**values, "q_policy_minus_data": values["q_policy"] - values["q_data"]}
 
 
 def updates_targets(cfg: DictConfig, step: int) -> bool:

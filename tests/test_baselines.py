@@ -1,6 +1,7 @@
 """The torchrl offline-RL baselines recipe (sota-implementations/baselines) on tiny Hopper data."""
 import importlib.util
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -153,11 +154,12 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
     ("algo.expectile=1.5", "algo.expectile"), ("algo.actor=deterministic", "algo.actor"),
     ("algo.hidden_sizes=[]", "algo.hidden_sizes"), ("train.steps=0", "train.steps"),
     ("algo.reward_normalization=max", "reward_normalization"), ("evaluate.checkpoints=0", "evaluate.checkpoints"),
-    ("evaluate.checkpoints=21", "reach back past step 0"),
+    ("evaluate.checkpoints=21", "reach back past step 0"), ("algo=cql algo.penalty=paper", "algo.penalty"),
 ])
 def test_bad_settings_are_refused_by_name(override, message):
+    overrides = override.split() if override.startswith("algo=") else ["algo=iql", override]
     with pytest.raises(ValueError, match=message):
-        _utils().validate_config(_cfg("algo=iql", override))
+        _utils().validate_config(_cfg(*overrides))
 
 
 @pytest.mark.parametrize("algo, loss_function", [("bc_nll", "l2"), ("bc", "null")])
@@ -166,12 +168,14 @@ def test_a_bc_loss_function_that_contradicts_the_algo_is_refused(algo, loss_func
         _utils().validate_config(_cfg(f"algo={algo}", f"algo.loss_function={loss_function}"))
 
 
-@pytest.mark.parametrize("algo", ["iql", "cql", "td3bc"])
-def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hopper_data, algo):
+@pytest.mark.parametrize("overrides", [["algo=iql"], ["algo=cql"], ["algo=cql", "algo.penalty=per_state"],
+                                       ["algo=td3bc"]])
+def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hopper_data, overrides):
     """The recipe sums the loss terms into one backward (torchrl's recipes step each part after
     its own): that is only the same update if no term reaches another part's parameters, e.g.
     CQL's penalty or the Q loss the actor through the sampled actions."""
-    utils, cfg, buffer, _, loss, _ = _built(f"algo={algo}", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    utils, cfg, buffer, _, loss, _ = _built(*overrides, "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    algo = cfg.algo.name
     torch.manual_seed(0)
     step = max(cfg.algo.get("bc_steps", 0) + 1, cfg.algo.get("policy_update_delay", 1))  # the actor's own objective
     terms = {k: v for k, v in utils.loss_terms(cfg, loss, buffer.sample(), step).items() if k.startswith("loss_")}
@@ -228,3 +232,43 @@ def test_the_q_diagnostics_read_the_losses_own_critics(hopper_data, algo):
     assert diagnostics["q_policy"] == pytest.approx(smaller_q(on_policy), rel=1e-5)
     assert diagnostics["q_policy"] != pytest.approx(diagnostics["q_data"])
     assert diagnostics["q_policy_minus_data"] == pytest.approx(diagnostics["q_policy"] - diagnostics["q_data"])
+
+
+@pytest.mark.parametrize("penalty", ["per_state", "torchrl"])
+def test_the_per_state_cql_penalty_takes_each_states_log_sum_exp_over_all_its_sampled_actions(
+        hopper_data, monkeypatch, penalty):
+    """With Q depending on the state only, the CQL paper's gap at each state is the log-sum-exp of
+    the sampled actions' log-densities alone (Q at s cancels): log(n 2^d + n e^-l_s + n e^-l_s'),
+    for actions of log-density l_s from pi(.|s) and l_s' from pi(.|s'). torchrl's own penalty
+    differs from it (3 actions per log-sum-exp, pi(.|s')'s actions scored at s')."""
+    from tensordict import TensorDict
+
+    utils, cfg, _, _, loss, _ = _built("algo=cql", f"algo.penalty={penalty}", "algo.hidden_sizes=[16,16]")
+    with torch.no_grad():
+        for name, weight in loss.qvalue_network_params.flatten_keys().items():
+            if name.endswith("0.weight"):
+                weight[..., 11:] = 0.0  # the first layer ignores the action (Hopper: 11 obs, 3 action dims)
+    n, batch, log_density = cfg.algo.num_random, 6, {0.0: -1.0, 1.0: 2.0}  # pi's log-density at s, at s'
+
+    def policy_actions(data, actor_params, num_actions=10):
+        obs = data["observation"].repeat_interleave(num_actions, 0)
+        log_prob = torch.full(obs.shape[:1], log_density[float(obs[0, 0])])
+        return TensorDict({"observation": obs, "action": torch.zeros(len(obs), 3)}, [len(obs)]), log_prob
+
+    monkeypatch.setattr(loss, "_get_policy_actions", policy_actions)
+    torch.manual_seed(0)
+    obs = torch.randn(batch, 11)
+    obs[:, 0] = 0.0
+    next_obs = torch.randn(batch, 11) * 3
+    next_obs[:, 0] = 1.0
+    data = TensorDict({"observation": obs, "action": torch.rand(batch, 3) * 2 - 1, "next": {
+        "observation": next_obs, "reward": torch.ones(batch, 1), "done": torch.zeros(batch, 1, dtype=torch.bool),
+        "terminated": torch.zeros(batch, 1, dtype=torch.bool)}}, [batch])
+    loss.q_loss(data)
+    penalty_value, _ = loss.cql_loss(data)
+    per_state_gap = math.log(n * 2 ** 3 + n * math.exp(1.0) + n * math.exp(-2.0))
+    if penalty == "per_state":
+        torch.testing.assert_close(data["cql_q1_loss"], torch.full((batch,), per_state_gap))
+        torch.testing.assert_close(penalty_value, torch.tensor(2 * per_state_gap))
+    else:
+        assert abs(float(penalty_value) - 2 * per_state_gap) > 1.0

@@ -8,6 +8,9 @@
 # torchrl's CQLLoss learns the Lagrange multiplier alpha' without weighting Q's penalty by it (its
 # loss_cql is min_q_weight x the penalty), so Q's penalty weight stays min_q_weight, as in torchrl's
 # recipe; the recipe keeps alpha''s term from training Q (sota-implementations/baselines/utils.py).
+# torchrl's penalty also differs from the paper's: its log-sum-exp runs over the 3 actions of each of
+# the num_random draws (uniform, pi(s), pi(s')), not over a state's 3 x num_random actions, and it
+# scores pi(s')'s actions by Q at s'; penalty=per_state is the paper's (utils.PerStateCQLLoss).
 name: cql
 actor: tanh_normal
 hidden_sizes: [256, 256]
@@ -24,6 +27,7 @@ temperature: 1.0
 num_random: 10
 with_lagrange: true
 lagrange_thresh: 5.0
+penalty: torchrl          # torchrl: CQLLoss's penalty | per_state: the CQL paper's (utils.PerStateCQLLoss)
 max_q_backup: false
 deterministic_backup: false
 bc_steps: 12000          # actor trained by behaviour cloning (loss_actor_bc) for this many steps (40 % of the steps)

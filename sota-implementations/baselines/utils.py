@@ -54,6 +54,9 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.algo.actor != ACTORS[cfg.algo.name]:
         raise ValueError(f"config algo.actor={cfg.algo.actor!r} is invalid for {cfg.algo.name}: "
                          f"it trains a {ACTORS[cfg.algo.name]} actor")
+    if cfg.algo.name == "cql" and cfg.algo.penalty not in ("torchrl", "per_state"):
+        raise ValueError(f"config algo.penalty={cfg.algo.penalty!r} is invalid: expected torchrl (CQLLoss's own "
+                         "penalty) or per_state (the CQL paper's log-sum-exp over each state's sampled actions)")
     if cfg.algo.reward_normalization not in ("returns", "none"):
         raise ValueError(f"config algo.reward_normalization={cfg.algo.reward_normalization!r} is invalid: "
                          "expected returns or none")
@@ -165,6 +168,40 @@ def make_models(cfg: DictConfig, obs_dim: int, action_spec) -> nn.ModuleDict:
     return models
 
 
+class PerStateCQLLoss(CQLLoss):
+    """torchrl's ``CQLLoss`` with the CQL paper's conservative penalty (Kumar et al. 2020, CQL(H),
+    their continuous-control code): for each state ``s`` of the batch ``[B]``, the log-sum-exp over
+    all ``3 num_random`` sampled actions (uniform in [-1, 1], from pi(.|s) and from pi(.|s')), each
+    less its log-density and all scored by Q at ``s``, minus Q of the data action. torchrl's
+    ``cql_loss`` takes the log-sum-exp over the 3 actions of each of the ``num_random`` draws
+    instead (then averages the draws), and scores pi(.|s')'s actions by Q at ``s'``."""
+
+    def cql_loss(self, tensordict: TensorDict) -> tuple[torch.Tensor, dict]:
+        keys = self.tensor_keys
+        if tensordict.ndim != 1:
+            raise ValueError(f"PerStateCQLLoss takes a batch of transitions [B], got batch size {tensordict.batch_size}")
+        pred = torch.stack([tensordict.get(keys.pred_q1), tensordict.get(keys.pred_q2)]).squeeze(-1)  # [2, B]
+        batch, n = tensordict.shape[0], self.num_random
+        current, current_log_prob = self._get_policy_actions(tensordict.copy(), self.actor_network_params, n)
+        following, following_log_prob = self._get_policy_actions(tensordict.get("next").copy(),
+                                                                 self.actor_network_params, n)
+        states = current.exclude(keys.action)  # each state repeated n times [B n]
+        uniform = torch.empty_like(current.get(keys.action)).uniform_(-1, 1)
+        scored = torch.cat([states.clone().set(keys.action, action)
+                            for action in (uniform, current.get(keys.action), following.get(keys.action))])
+        q = self._vmap_qvalue_networkN0(scored, self.qvalue_network_params).get(keys.state_action_value)
+        q = q.reshape(self.num_qvalue_nets, 3, batch, n)
+        uniform_log_density = torch.full_like(current_log_prob, -uniform.shape[-1] * math.log(2.0))
+        log_density = torch.stack([uniform_log_density, current_log_prob.detach(),
+                                   following_log_prob.detach()]).reshape(1, 3, batch, n)
+        weighted = (q - log_density).permute(0, 2, 1, 3).reshape(self.num_qvalue_nets, batch, 3 * n)
+        soft_max = torch.logsumexp(weighted / self.temperature, dim=-1) * self.temperature
+        gaps = self.min_q_weight * (soft_max - pred)  # [2, B]
+        tensordict.set(keys.cql_q1_loss, gaps[0])
+        tensordict.set(keys.cql_q2_loss, gaps[1])
+        return self._reduce_loss(gaps.sum(0), tensordict=tensordict), {}
+
+
 def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[LossModule, SoftUpdate | None]:
     """torchrl's loss for ``cfg.algo`` and its target-network updater (none for BC). BCLoss without
     a loss function (bc_nll) takes the negative log-likelihood of the stochastic actor."""
@@ -175,7 +212,8 @@ def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[Loss
         loss = IQLLoss(models["actor"], models["qvalue"], models["value"], loss_function=a.loss_function,
                        temperature=a.temperature, expectile=a.expectile)
     elif a.name == "cql":
-        loss = CQLLoss(models["actor"], models["qvalue"], loss_function=a.loss_function, temperature=a.temperature,
+        loss_class = {"torchrl": CQLLoss, "per_state": PerStateCQLLoss}[a.penalty]
+        loss = loss_class(models["actor"], models["qvalue"], loss_function=a.loss_function, temperature=a.temperature,
                        min_q_weight=a.min_q_weight, max_q_backup=a.max_q_backup,
                        deterministic_backup=a.deterministic_backup, num_random=a.num_random,
                        with_lagrange=a.with_lagrange, lagrange_thresh=a.lagrange_thresh, action_spec=action_spec)

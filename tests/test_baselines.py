@@ -42,6 +42,8 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     run_dir = _run(tmp_path, algo, "train.steps=12")
     results = json.loads((run_dir / "eval" / "results.json").read_text())
     assert results["step"] == 12 and results["dataset"] == "minari:tdp/hopper/medium-v0"
+    from torchrl_tdp.data import load_offline_data
+    assert results["dataset_fingerprint"] == load_offline_data("minari:tdp/hopper/medium-v0").fingerprint()
     result = results["results"][algo]
     assert result["episodes"] == 2 and len(result["returns"]) == 2
     assert "score_mean" in result and "denoise_steps_per_decision" not in result  # a policy, not a planner

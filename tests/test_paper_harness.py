@@ -371,3 +371,21 @@ def test_a_cells_commit_is_dirty_for_changed_code_not_for_rendered_results(tmp_p
     assert not harness.commit().endswith("+dirty")
     (tmp_path / "code.py").write_text("a = 2\n")
     assert harness.commit().endswith("+dirty")
+
+
+def test_table1_marks_a_baseline_trained_on_another_generation_of_the_dataset(protocol):
+    protocol["seeds"]["hopper_medium"] = [0, 1]
+    data = harness.method_cell(protocol, "hopper_medium", 0, "data")
+    harness.write_json_atomic(data.path, {"result": {"episodes": 3, "return_mean": 1.0, "return_se": 0.1,
+                                                     "score_mean": 40.0, "score_se": 1.0, "fingerprint": "aaaa"}})
+    for seed, fingerprint in [(0, "aaaa"), (1, "bbbb")]:
+        cell = harness.method_cell(protocol, "hopper_medium", seed, "bc")
+        harness.write_json_atomic(cell.path, {"result": {
+            "returns": [10.0, 20.0], "ref_scores": [0.0, 100.0], "checkpoints": [4, 6], "dataset_fingerprint": fingerprint}})
+    tdp = harness.method_cell(protocol, "hopper_medium", 0, "tdp")
+    harness.write_json_atomic(tdp.path, {"result": {"returns": [30.0, 40.0], "ref_scores": [0.0, 100.0],
+                                                    "checkpoint_step": tdp.steps}})
+    text = render.render_table1(protocol)
+    names = [line.split("|")[1].strip() for line in text.splitlines() if line.startswith("| ")]
+    assert "BC (torchrl BCLoss, MSE) ‡" in names and "TDP" in names  # a planner records no data: not flagged
+    assert "BC (torchrl BCLoss, MSE) seed 1 on `bbbb`" in text and "fingerprint `aaaa`" in text

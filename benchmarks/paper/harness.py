@@ -472,6 +472,8 @@ class Runner:
         result = dict(payload["results"][name])
         result.pop("rollouts", None)
         result["checkpoint_step"] = payload["step"]
+        if "dataset_fingerprint" in payload:  # a baseline's: the data it trained on
+            result["dataset_fingerprint"] = payload["dataset_fingerprint"]
         return result
 
 

@@ -94,21 +94,48 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                   *([f"Δ vs BC: against {NAMES[bc]}, the higher-scoring BC here.", ""] if bc else []),
                   "| method | ours: score ± se | by seed | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser "
                   "| decisions/s | calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        other_data = _trained_on_other_data(rows)
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
+            mark = " ‡" if m in other_data else ""
             lines.append(
-                f"| {NAMES.get(m, m)} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
+                f"| {NAMES.get(m, m)}{mark} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
                 f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "
                 f"{_num(p and p.mean('decisions_per_s'), '.2f')} | "
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
                 f"{_paper(paper.get(task, {}).get(m))} |")
         lines.append("")
+        if other_data:
+            data_print = rows["data"].results[0]["fingerprint"]
+            lines += ["‡ trained on another generation of this dataset than the dataset row's (fingerprint "
+                      f"`{data_print}`): " + "; ".join(f"{NAMES.get(m, m)} seed {seed} on `{fp}`"
+                                                      for m, pairs in other_data.items() for seed, fp in pairs)
+                      + ". The generator rerun on another CPU gives the same policies, seeds and episode count with "
+                      "float-level different trajectories (REPRODUCTION.md, protocol).", ""]
     measured = [t for t in tasks or spec["tasks"] if any(pooled.get((t, m)) for m in spec["methods"])]
     if measured:
         path = _figure(harness.RESULTS / "table1.png", measured, lambda ax, task: _bars(ax, task, spec["methods"], pooled, paper),
                        "", width=1.0 + 0.55 * len(spec["methods"]))
         lines += [f"![Table 1]({path.name})", ""]
     return "\n".join(lines)
+
+
+def _trained_on_other_data(rows: dict[str, Pooled | None]) -> dict[str, list[tuple[int, str]]]:
+    """The rows whose cells record training data (a fingerprint) other than the dataset row's:
+    method -> [(seed, fingerprint)]. Cells recording none (planners, older baselines) are not flagged."""
+    data = rows.get("data")
+    if data is None or not data.results:
+        return {}
+    expected = data.results[0].get("fingerprint")
+    out = {}
+    for m, p in rows.items():
+        if p is None or m == "data":
+            continue
+        pairs = [(seed, r["dataset_fingerprint"]) for seed, r in zip(p.seeds, p.results)
+                 if r.get("dataset_fingerprint", expected) != expected]
+        if pairs:
+            out[m] = pairs
+    return out
 
 
 def _stronger_bc(rows: dict[str, Pooled | None]) -> str | None:

@@ -196,7 +196,8 @@ def _train(cfg: DictConfig) -> dict:
     result = average_checkpoints(per_step, (data.ref_min_score, data.ref_max_score)
                                  if data.ref_min_score is not None else None)
     (out_dir / "results.json").write_text(json.dumps(
-        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "step": step, "max_steps": max_steps,
+        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "dataset_fingerprint": fingerprint,
+         "step": step, "max_steps": max_steps,
          "results": {cfg.algo.name: result}}, indent=2))
     if logger is not None:
         for key in ("score_mean", "return_mean", "decisions_per_s"):

@@ -61,6 +61,18 @@ def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, t
     plain = _run(tmp_path / "plain", "cql", "train.steps=12")
     trained = [torch.load(run / "checkpoint.pt", weights_only=True)["models"] for run in (curve, plain)]
     torch.testing.assert_close(trained[0], trained[1])  # the curve's episodes leave CQL's sampling noise alone
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import training_logs
+
+    out = tmp_path / "logs" / "cql"
+    series = training_logs.main(["--run", f"curve={curve}", "--run", f"plain={plain}", "--keys", "train/q_data",
+                                 "train/q_policy", "eval/score_mean", "--out", str(out)])
+    assert [step for step, _ in series["train/q_policy"]["curve"]] == [5, 10, 12]  # every log step, the last too
+    assert series["train/q_data"]["curve"] == series["train/q_data"]["plain"]  # the same training
+    assert [step for step, _ in series["eval/score_mean"]["plain"]] == [12]  # the final score only
+    rows = (out.with_suffix(".csv")).read_text().splitlines()
+    assert rows[0] == "run,key,step,value" and len(rows) == 1 + 2 * 3 + 2 * 3 + 3 + 1
+    assert out.with_suffix(".png").stat().st_size > 0
 
 
 def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hopper_data, tmp_path):

@@ -389,3 +389,14 @@ def test_table1_marks_a_baseline_trained_on_another_generation_of_the_dataset(pr
     names = [line.split("|")[1].strip() for line in text.splitlines() if line.startswith("| ")]
     assert "BC (torchrl BCLoss, MSE) ‡" in names and "TDP" in names  # a planner records no data: not flagged
     assert "BC (torchrl BCLoss, MSE) seed 1 on `bbbb`" in text and "fingerprint `aaaa`" in text
+
+
+def test_a_baseline_method_with_overrides_trains_in_its_own_run_dir(protocol):
+    cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"]) if c.seed == 0}
+    per_state, cql = cells["cql_per_state"], cells["cql"]
+    assert per_state.algo == cql.algo == "cql" and per_state.overrides == ("algo.penalty=per_state",)
+    runner = harness.Runner(protocol, dry_run=True, baseline_overrides=("logger.backend=csv",))
+    (_, [command]), (_, [plain]) = runner._baseline(per_state), runner._baseline(cql)
+    assert "/baselines/hopper_medium-cql_per_state-s0 " in command  # its run dir named by the method
+    assert command.endswith("algo.penalty=per_state logger.backend=csv") and "algo.penalty" not in plain
+    assert "hopper_medium-cql-s0" in plain

@@ -113,7 +113,7 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
                 quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None,
                 steps=planner_steps(protocol, task) if spec.get("profile") else None,
                 checkpoints=protocol["evaluate"]["baseline_checkpoints"] if spec.get("algo") else None)
-    fields = {**asdict(cell), "overrides": tuple(overrides), **changes}
+    fields = {**asdict(cell), "overrides": (*spec.get("overrides", ()), *overrides), **changes}
     return Cell(**fields)
 
 
@@ -392,7 +392,7 @@ class Runner:
     def _baseline(self, cell: Cell) -> tuple[dict, list[str]]:
         from torchrl_tdp.runs import RunLock
 
-        run_dir = RUNS / "baselines" / f"{cell.task}-{cell.algo}-s{cell.seed}"
+        run_dir = RUNS / "baselines" / f"{cell.task}-{cell.name}-s{cell.seed}"
         if RunLock.holder(run_dir) is not None:
             raise _Busy(f"baseline {run_dir.name}")
         ev = self.protocol["evaluate"]
@@ -401,7 +401,8 @@ class Runner:
             f"run_dir={self._rel(run_dir)}", f"train.threads={self.protocol['train']['threads']}",
             f"evaluate.episodes={ev['episodes']}", f"evaluate.num_envs={ev['num_envs']}",
             f"evaluate.checkpoints={ev['baseline_checkpoints']}",
-            f"evaluate.checkpoint_spacing={ev['baseline_checkpoint_spacing']}", *self.baseline_overrides])
+            f"evaluate.checkpoint_spacing={ev['baseline_checkpoint_spacing']}", *cell.overrides,
+            *self.baseline_overrides])
         return self._read_eval(run_dir / "eval" / "results.json", cell.algo), [command]
 
     @staticmethod

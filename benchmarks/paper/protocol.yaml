@@ -28,13 +28,15 @@ seeds:                        # training seeds per task; every cell of a seed is
 
 # method -> what runs it. profile + planner: a planner cell (the model of task x profile x seed,
 # evaluated with evaluate.py); algo: a torchrl baseline (sota-implementations/baselines);
-# data: the dataset's own mean normalized return. calibrated: the replanning criterion whose
+# data: the dataset's own mean normalized return. overrides: hydra overrides of the method's
+# recipe (a baseline's train.py; its run dir is named by the method). calibrated: the replanning criterion whose
 # calibrated threshold (main_quantile) the planner gets.
 methods:
   data: {data: true}
   bc: {algo: bc}
   bc_nll: {algo: bc_nll}
   cql: {algo: cql}
+  cql_per_state: {algo: cql, overrides: [algo.penalty=per_state]}
   iql: {algo: iql}
   td3bc: {algo: td3bc}
   diffuser: {profile: cpu, planner: diffuser}
@@ -49,7 +51,7 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium, walker2d_medium_replay,
             walker2d_medium_expert, halfcheetah_medium, halfcheetah_medium_replay, halfcheetah_medium_expert,
             pointmaze_umaze, pointmaze_medium]
-    methods: [data, bc, bc_nll, cql, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
+    methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
     intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover

@@ -26,7 +26,8 @@ from harness import (
 
 NAMES = {
     "data": "dataset (its own episodes)", "bc": "BC (torchrl BCLoss, MSE)", "bc_nll": "BC (torchrl BCLoss, likelihood)",
-    "cql": "CQL (torchrl CQLLoss)", "cql_per_state": "CQL, the paper's per-state penalty (CQLLoss subclass)", "iql": "IQL (torchrl IQLLoss)", "td3bc": "TD3+BC (torchrl TD3BCLoss)",
+    "cql": "CQL (torchrl CQLLoss)", "cql_per_state": "CQL, the paper's per-state penalty (CQLLoss subclass)",
+    "iql": "IQL (torchrl IQLLoss)", "td3bc": "TD3+BC (torchrl TD3BCLoss)",
     "tdp_bc": "control: one unguided TDP sample (M = 1)", "tdp_unguided": "control: TDP without guidance",
     "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser", "tdp": "TDP", "tdp_inv": "TDP_Inv",
     "tdp_all": "TDP_All (all M carried)", "tdp_best": "TDP_Best (best 1 carried)",

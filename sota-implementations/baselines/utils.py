@@ -213,10 +213,10 @@ def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[Loss
                        temperature=a.temperature, expectile=a.expectile)
     elif a.name == "cql":
         loss_class = {"torchrl": CQLLoss, "per_state": PerStateCQLLoss}[a.penalty]
-        loss = loss_class(models["actor"], models["qvalue"], loss_function=a.loss_function, temperature=a.temperature,
-                       min_q_weight=a.min_q_weight, max_q_backup=a.max_q_backup,
-                       deterministic_backup=a.deterministic_backup, num_random=a.num_random,
-                       with_lagrange=a.with_lagrange, lagrange_thresh=a.lagrange_thresh, action_spec=action_spec)
+        loss = loss_class(models["actor"], models["qvalue"], loss_function=a.loss_function,
+                          temperature=a.temperature, min_q_weight=a.min_q_weight, max_q_backup=a.max_q_backup,
+                          deterministic_backup=a.deterministic_backup, num_random=a.num_random,
+                          with_lagrange=a.with_lagrange, lagrange_thresh=a.lagrange_thresh, action_spec=action_spec)
     else:
         loss = TD3BCLoss(models["actor"], models["qvalue"], action_spec=action_spec, alpha=a.alpha,
                          policy_noise=a.policy_noise, noise_clip=a.noise_clip, loss_function=a.loss_function)

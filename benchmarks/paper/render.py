@@ -95,7 +95,7 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                   *([f"Δ vs BC: against {NAMES[bc]}, the higher-scoring BC here.", ""] if bc else []),
                   "| method | ours: score ± se | by seed | episodes | Δ vs BC | Δ vs TDP unguided | Δ vs Diffuser "
                   "| decisions/s | calls/decision | replan interval | paper (D4RL v2) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-        other_data = _trained_on_other_data(rows)
+        data_print, other_data = _trained_on_other_data(rows)
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             mark = " ‡" if m in other_data else ""
@@ -107,7 +107,6 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                 f"{_paper(paper.get(task, {}).get(m))} |")
         lines.append("")
         if other_data:
-            data_print = rows["data"].results[0]["fingerprint"]
             lines += ["‡ trained on another generation of this dataset than the dataset row's (fingerprint "
                       f"`{data_print}`): " + "; ".join(f"{NAMES.get(m, m)} seed {seed} on `{fp}`"
                                                       for m, pairs in other_data.items() for seed, fp in pairs)
@@ -121,13 +120,14 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
-def _trained_on_other_data(rows: dict[str, Pooled | None]) -> dict[str, list[tuple[int, str]]]:
-    """The rows whose cells record training data (a fingerprint) other than the dataset row's:
-    method -> [(seed, fingerprint)]. Cells recording none (planners, older baselines) are not flagged."""
+def _trained_on_other_data(rows: dict[str, Pooled | None]) -> tuple[str | None, dict[str, list[tuple[int, str]]]]:
+    """The dataset row's fingerprint and the rows whose cells record training data (a fingerprint)
+    other than it: method -> [(seed, fingerprint)]. Cells recording none (planners, older
+    baselines) are not flagged, nor is anything when the dataset row records no fingerprint."""
     data = rows.get("data")
-    if data is None or not data.results:
-        return {}
-    expected = data.results[0].get("fingerprint")
+    expected = data.results[0].get("fingerprint") if data is not None and data.results else None
+    if expected is None:
+        return None, {}
     out = {}
     for m, p in rows.items():
         if p is None or m == "data":
@@ -136,7 +136,7 @@ def _trained_on_other_data(rows: dict[str, Pooled | None]) -> dict[str, list[tup
                  if r.get("dataset_fingerprint", expected) != expected]
         if pairs:
             out[m] = pairs
-    return out
+    return expected, out
 
 
 def _stronger_bc(rows: dict[str, Pooled | None]) -> str | None:

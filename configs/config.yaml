@@ -39,6 +39,7 @@ train:
   eval_every: 0           # >0: quick TDP evaluation every N steps
   eval_episodes: 2
   resume: true
+  init_from: null         # a checkpoint (training or zoo) whose weights a new run starts from, fresh optimizer, its step on
   allow_other_dataset: false   # true: resume a checkpoint on another dataset (fine-tuning)
   allow_world_size_change: false  # true: resume a torchrun checkpoint with another number of processes
   threads: 2

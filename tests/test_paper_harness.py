@@ -190,6 +190,9 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     assert dry.run([longer]) == (1, 0, 0)  # but replaced: the model is trained to 5 steps and evaluated again,
     assert [Path(c[1]).name for c in dry.commands] == ["train.py", "evaluate.py"] * 2  # its stale calibration too
     assert "train.steps=5" in dry.commands[0]
+    assert f"train.init_from={slim}" in dry.commands[0]  # trained on from the zoo's 4 steps, not from scratch
+    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir, fewer=True) == slim
+    assert harness.zoo_model("hopper_medium-cpu-s0", 4, zoo_dir, fewer=True) is None
     data = bytearray(slim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     slim.write_bytes(bytes(data))

@@ -245,6 +245,32 @@ def test_resume_refuses_another_dataset_and_applies_new_optimizer_settings(maze_
     assert all(g["lr"] == 0.123 for g in bundle["optimizer"]["param_groups"])
 
 
+def test_a_run_started_from_a_zoo_model_trains_on_from_its_weights_and_step(maze_data, tmp_path, capsys):
+    from torchrl_tdp.zoo import add_to_zoo, file_sha256
+
+    add_to_zoo(train_recipe.train(config(tmp_path / "first", "train.steps=3")), "maze", {}, tmp_path / "zoo")
+    zoo_file = tmp_path / "zoo" / "maze.pt"
+    # a step of lr 1e-12 leaves Adam's weights where they started: the zoo's (EMA) weights, not a fresh init
+    start = [f"train.init_from={zoo_file}", "train.lr=1e-12"]
+    ckpt = train_recipe.train(config(tmp_path / "on", "train.steps=4", *start))
+    assert "starting from the weights of" in capsys.readouterr().out
+    bundle, zoo = load_checkpoint(ckpt), load_checkpoint(zoo_file)
+    assert bundle["step"] == 4
+    assert bundle["init_from"] == {"path": str(zoo_file), "sha256": file_sha256(zoo_file), "step": 3,
+                                   "dataset_fingerprint": zoo["dataset_fingerprint"]}
+    assert int(bundle["optimizer"]["state"][0]["step"]) == 1  # a fresh optimizer: one step of its own
+    for key, value in zoo["models"].items():
+        torch.testing.assert_close(bundle["models"][key], value, atol=1e-8, rtol=0)
+    scratch = load_checkpoint(train_recipe.train(config(tmp_path / "scratch", "train.steps=1", "train.lr=1e-12")))
+    assert any(not torch.allclose(scratch["models"][k], v) for k, v in zoo["models"].items())
+    # resuming keeps the record; what cannot be continued is refused
+    assert load_checkpoint(train_recipe.train(config(tmp_path / "on", "train.steps=5", *start)))["init_from"]["step"] == 3
+    with pytest.raises(ValueError, match="nothing left to train"):
+        train_recipe.train(config(tmp_path / "short", "train.steps=3", *start))
+    with pytest.raises(ValueError, match="model config"):
+        train_recipe.train(config(tmp_path / "wide", "train.steps=5", "profile.value_hidden=8", *start))
+
+
 def test_misspelled_dataset_is_not_replaced_by_the_tasks_generator(maze_data, tmp_path):
     with pytest.raises(FileNotFoundError):
         train_recipe.train(config(tmp_path, "train.steps=2", "dataset.spec=minari:does/not/exist-v0"))

@@ -415,7 +415,8 @@ class Runner:
         A model started here (its run dir has a checkpoint) is trained or resumed to
         the task's ``train.planner_steps``. One never started here is taken from the zoo when the zoo has it
         at those steps (checked against the manifest), so a fresh clone evaluates the committed
-        models without retraining them; otherwise it is trained."""
+        models without retraining them; one the zoo holds at fewer steps is trained on from the zoo's
+        weights (``train.init_from``, a fresh optimizer); otherwise it is trained."""
         from torchrl_tdp.checkpoint import load_checkpoint
         from torchrl_tdp.runs import RunLock
 
@@ -423,17 +424,20 @@ class Runner:
         if RunLock.holder(run_dir) is not None:
             raise _Busy(f"model {run_dir.name}")
         ckpt = run_dir / "checkpoint.pt"
+        start = []
         if not ckpt.exists():
             zoo = zoo_model(run_dir.name, steps, self.zoo_dir)
             if zoo is not None:
                 return [f"evaluate.checkpoint={self._rel(zoo)}"], []
+            shorter = zoo_model(run_dir.name, steps, self.zoo_dir, fewer=True)
+            start = [f"train.init_from={self._rel(shorter)}"] if shorter is not None else []
         elif (trained := load_checkpoint(ckpt)["step"]) > steps:
             raise ValueError(f"{ckpt} was trained for {trained} steps, more than the protocol's {steps} for "
                              f"{cell.task}: its cells would be stale; move it away or raise train.planner_steps")
         elif trained == steps:
             return [], []
         return [], [self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}",
-                                f"train.steps={steps}", f"train.threads={self.protocol['train']['threads']}"])]
+                                f"train.steps={steps}", f"train.threads={self.protocol['train']['threads']}", *start])]
 
     def _planner(self, cell: Cell) -> tuple[dict, list[str]]:
         run_dir = self.model_dir(cell)
@@ -573,13 +577,14 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
     return out
 
 
-def zoo_model(name: str, steps: int, zoo_dir: Path | None = None) -> Path | None:
-    """The zoo's checkpoint of model ``name`` when it was trained for exactly ``steps``, else None."""
+def zoo_model(name: str, steps: int, zoo_dir: Path | None = None, fewer: bool = False) -> Path | None:
+    """The zoo's checkpoint of model ``name`` when it was trained for exactly ``steps`` (with
+    ``fewer``: for fewer steps), else None."""
     from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
 
     zoo_dir = zoo_dir or ZOO
     entry = read_manifest(zoo_dir)["models"].get(name)
-    if entry is None or entry["steps"] != steps:
+    if entry is None or not (entry["steps"] < steps if fewer else entry["steps"] == steps):
         return None
     return zoo_checkpoint(name, zoo_dir)
 

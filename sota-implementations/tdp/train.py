@@ -4,7 +4,9 @@
 
 Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
 ``train.checkpoint_every`` steps; a run started again with the same ``run_dir`` resumes from
-the last one (``train.resume=false`` starts afresh).
+the last one (``train.resume=false`` starts afresh). ``train.init_from=<checkpoint>`` starts a
+new run from another run's (or the zoo's) weights with a fresh optimizer and counts steps on from
+its step, e.g. to train a 40k-step zoo model on to ``train.steps=80000``.
 
 Data parallel on ``torch.distributed``: ``torchrun --nproc_per_node N train.py ...`` wraps the
 losses in ``DistributedDataParallel`` (gloo on CPUs, nccl with one GPU per process). Each rank
@@ -54,6 +56,7 @@ from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
+from torchrl_tdp.zoo import file_sha256  # noqa: E402
 
 
 def _normalizer_state(norm) -> dict:
@@ -108,25 +111,14 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
         loss_sum = DistributedDataParallel(loss_sum, broadcast_buffers=False)  # broadcasts rank 0's weights
     optimizer = make_optimizer(cfg, models)
     ema = make_ema(cfg, models)
-    step, logger_state = 0, None
-    if cfg.train.resume and ckpt_path.exists():
+    step, logger_state, init_record = 0, None, None
+    resumed = cfg.train.resume and ckpt_path.exists()
+    if resumed:
         bundle = load_checkpoint(ckpt_path)
         missing = [k for k in ("models", "ema_state", "optimizer", "rng_state", "model_config") if k not in bundle]
         if missing:
             raise ValueError(f"checkpoint {ckpt_path} cannot be resumed: it lacks {missing} (not a training checkpoint)")
-        check_dimensions(bundle, obs_dim, action_dim, f"dataset {data.dataset_id}")
-        if bundle["model_config"] != model_config(cfg):
-            raise ValueError(
-                f"checkpoint {ckpt_path} was trained with model config {bundle['model_config']}, "
-                f"not {model_config(cfg)}: use another run_dir or train.resume=false"
-            )
-        trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
-        if trained_on != (data.dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
-            raise ValueError(
-                f"checkpoint {ckpt_path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), not on "
-                f"{data.dataset_id} (fingerprint {fingerprint}): use another run_dir, or train.allow_other_dataset=true "
-                "to fine-tune on it"
-            )
+        _check_compatible(cfg, bundle, ckpt_path, data.dataset_id, fingerprint, obs_dim, action_dim)
         models.load_state_dict(bundle["models"])
         ema.load_state_dict(bundle["ema_state"])
         optimizer.load_state_dict(bundle["optimizer"])
@@ -145,10 +137,12 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
                 f"--nproc_per_node {saved_world}, or train.allow_world_size_change=true (the effective batch changes "
                 f"from {saved_world * cfg.train.batch_size} to {world_size * cfg.train.batch_size})"
             )
-        step, logger_state = bundle["step"], bundle.get("logger")
+        step, logger_state, init_record = bundle["step"], bundle.get("logger"), bundle.get("init_from")
         print(f"[train] resumed from {ckpt_path} at step {step}")
+    elif cfg.train.init_from:
+        step, init_record = _init_weights(cfg, models, ema, data.dataset_id, fingerprint, obs_dim, action_dim)
     logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state) if main_rank else None
-    if logger is not None and step == 0:
+    if logger is not None and not resumed:
         logger.log_hparams(cfg)
 
     def checkpoint(at_step: int) -> None:
@@ -182,6 +176,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
             "eval_env_spec": data.eval_env_spec,
             "observation_keys": list(data.observation_keys),
             "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+            "init_from": init_record,
         })
 
     models.train()
@@ -229,6 +224,43 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     bar.close()
     close_logger(logger)
     return ckpt_path
+
+
+def _check_compatible(cfg: DictConfig, bundle: dict, path: Path, dataset_id: str, fingerprint: str,
+                      obs_dim: int, action_dim: int) -> None:
+    """Refuse a checkpoint this run cannot continue: other sizes, model config or (unless
+    ``train.allow_other_dataset``) dataset."""
+    check_dimensions(bundle, obs_dim, action_dim, f"dataset {dataset_id}")
+    if bundle["model_config"] != model_config(cfg):
+        raise ValueError(
+            f"checkpoint {path} was trained with model config {bundle['model_config']}, "
+            f"not {model_config(cfg)}: use another run_dir or train.resume=false"
+        )
+    trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
+    if trained_on != (dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
+        raise ValueError(
+            f"checkpoint {path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), not on "
+            f"{dataset_id} (fingerprint {fingerprint}): use another run_dir, or train.allow_other_dataset=true "
+            "to fine-tune on it"
+        )
+
+
+def _init_weights(cfg: DictConfig, models, ema, dataset_id: str, fingerprint: str, obs_dim: int,
+                  action_dim: int) -> tuple[int, dict]:
+    """Start from the weights of ``train.init_from`` (a training or a zoo checkpoint) with a fresh
+    optimizer, counting steps on from its step; returns (that step, the record kept in checkpoints)."""
+    path = Path(cfg.train.init_from)
+    bundle = load_checkpoint(path)
+    _check_compatible(cfg, bundle, path, dataset_id, fingerprint, obs_dim, action_dim)
+    if bundle["step"] >= cfg.train.steps:
+        raise ValueError(f"train.init_from={path} was trained for {bundle['step']} steps, not fewer than "
+                         f"train.steps={cfg.train.steps}: nothing left to train")
+    models.load_state_dict(bundle["models"])  # a zoo checkpoint's models are its EMA weights
+    ema.module.load_state_dict(bundle.get("ema", bundle["models"]))
+    print(f"[train] starting from the weights of {path} at step {bundle['step']} (fresh optimizer)")
+    record = {"path": str(path), "sha256": file_sha256(path), "step": bundle["step"],
+              "dataset_fingerprint": bundle.get("dataset_fingerprint")}
+    return bundle["step"], record
 
 
 def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int) -> None:

@@ -271,6 +271,15 @@ def test_a_run_started_from_a_zoo_model_trains_on_from_its_weights_and_step(maze
         train_recipe.train(config(tmp_path / "wide", "train.steps=5", "profile.value_hidden=8", *start))
 
 
+def test_a_run_resumed_with_another_logger_backend_starts_a_fresh_log(maze_data, tmp_path, capsys):
+    run = tmp_path / "run"
+    train_recipe.train(config(run, "train.steps=2"))  # logs to csv
+    ckpt = train_recipe.train(config(run, "train.steps=3", "logger.backend=wandb"))  # its saved state is csv's
+    assert "a fresh wandb log starts" in capsys.readouterr().out
+    assert load_checkpoint(ckpt)["logger"]["log_dir"] == str((run / "wandb").resolve())
+    assert any((run / "wandb").rglob("*.wandb"))
+
+
 def test_misspelled_dataset_is_not_replaced_by_the_tasks_generator(maze_data, tmp_path):
     with pytest.raises(FileNotFoundError):
         train_recipe.train(config(tmp_path, "train.steps=2", "dataset.spec=minari:does/not/exist-v0"))

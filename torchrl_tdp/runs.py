@@ -129,17 +129,23 @@ def _alive(pid: int) -> bool:
 
 
 def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger | None:
-    """wandb (offline unless ``logger.mode=online``), csv, or none."""
+    """wandb (offline unless ``logger.mode=online``), csv, or none; resumed from ``state`` (a
+    logger's ``state_dict``) when the same backend wrote it, else a fresh log."""
     backend = cfg.logger.backend
     if backend in ("none", None, ""):
         return None
     if backend not in ("wandb", "csv"):
         raise ValueError(f"unknown logger backend {backend!r}: expected wandb, csv or none")
+    log_dir = Path(cfg.logger.dir) / backend
+    if state is not None and Path(state.get("log_dir") or "").name != backend:  # its log_dir is named by its backend
+        print(f"[logger] the saved logger state is {Path(state.get('log_dir') or '').name!r}'s, not {backend!r}'s: "
+              f"a fresh {backend} log starts in {log_dir}")
+        state = None
     kwargs = {}
     if backend == "wandb":
         kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "offline": cfg.logger.mode == "offline",
                                   "config": OmegaConf.to_container(cfg, resolve=True)}
-    logger = get_logger(backend, logger_name=str(Path(cfg.logger.dir) / backend), experiment_name=name,
+    logger = get_logger(backend, logger_name=str(log_dir), experiment_name=name,
                         state_dict=state, **kwargs)
     return logger
 

@@ -327,6 +327,7 @@ def test_a_table4_sweep_stops_at_its_cheapest_point_that_keeps_95_percent(protoc
     assert runner.commands == []  # passed over, not computed
 
 
+@pytest.mark.filterwarnings("error:No artists with labels")  # a panel without labelled lines gets no legend
 def test_log_axis_figures_draw_a_single_point_and_a_reference_line_alone(tmp_path):
     def draw(ax, task):  # Fig. 5 with one threshold run; Fig. 3 with only TDP's dashed line
         if task == "one_point":

@@ -185,7 +185,7 @@ def _figure(path: Path, tasks: list[str], draw, xlabel: str, xscale: str = "line
         ax.set_xlabel(xlabel)
         ax.set_ylabel("normalized score")
         ax.grid(alpha=0.3)
-        if ax.has_data():
+        if ax.get_legend_handles_labels()[0]:  # a panel of unlabelled lines (a reference alone) gets none
             ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -234,7 +234,8 @@ def _check_compatible(cfg: DictConfig, bundle: dict, path: Path, dataset_id: str
     if bundle["model_config"] != model_config(cfg):
         raise ValueError(
             f"checkpoint {path} was trained with model config {bundle['model_config']}, "
-            f"not {model_config(cfg)}: use another run_dir or train.resume=false"
+            f"not {model_config(cfg)}: resume into another run_dir (or train.resume=false), or start "
+            "(train.init_from) from a checkpoint of this profile"
         )
     trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
     if trained_on != (dataset_id, fingerprint) and not cfg.train.allow_other_dataset:

@@ -69,7 +69,7 @@ tables:
   temperature:                # not in the paper: the planners sampled nearer their model's mode (every noise drawn times
                               # noise_scale), beside BC by likelihood, the bar a planner must clear (REPRODUCTION.md claim 9).
                               # The automatic replanning keeps the threshold calibrated at noise_scale 1
-    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium]
     noise_scales: [0.5, 0.25]
     methods: [tdp, tdp_unguided, diffuser]
     baselines: [bc, bc_nll]

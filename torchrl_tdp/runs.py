@@ -137,8 +137,9 @@ def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger
     if backend not in ("wandb", "csv"):
         raise ValueError(f"unknown logger backend {backend!r}: expected wandb, csv or none")
     log_dir = Path(cfg.logger.dir) / backend
-    if state is not None and Path(state.get("log_dir") or "").name != backend:  # its log_dir is named by its backend
-        print(f"[logger] the saved logger state is {Path(state.get('log_dir') or '').name!r}'s, not {backend!r}'s: "
+    saved_backend = Path(state.get("log_dir") or "").name if state is not None else backend  # log_dir is named by it
+    if saved_backend != backend:
+        print(f"[logger] the saved logger state is {saved_backend!r}'s, not {backend!r}'s: "
               f"a fresh {backend} log starts in {log_dir}")
         state = None
     kwargs = {}

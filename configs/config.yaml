@@ -141,6 +141,14 @@ evaluate:
   resume: true           # finished rounds are kept in out_dir/rounds/<planner>: a killed evaluation resumes there
   plot_steps: [0, 10, 50]
 
+dataset_loss:            # dataset_loss.py: checkpoints' training losses on datasets (held-out data of the same policies tests overfitting)
+  checkpoints: ["${evaluate.checkpoint}"]
+  datasets: ["${dataset.spec}"]
+  batches: 64
+  batch_size: 256
+  seed: 0
+  out: ${run_dir}/dataset_loss.json
+
 logger:
   backend: wandb         # wandb (offline by default) | csv | none
   project: torchrl_tdp

@@ -423,3 +423,40 @@ def test_training_math_flushes_subnormals_to_zero():
     finally:
         torch.set_flush_denormal(False)
         torch.set_num_threads(threads)
+
+
+def test_dataset_loss_scores_each_checkpoints_weights_on_paired_batches(maze_data, tmp_path):
+    import dataset_loss as dataset_loss_recipe
+
+    from torchrl_tdp.data import SegmentDataset, load_offline_data
+    from torchrl_tdp.data.normalizers import Normalizer
+    from torchrl_tdp.evaluation import dataset_losses
+
+    generate_pointmaze("umaze", total_steps=500, episode_steps=250, ref_episodes=1, progress=False, seed=7,
+                       dataset_id="tdp/pointmaze/umaze-heldout-v0")
+    run = tmp_path / "run"
+    early = tmp_path / "early.pt"
+    early.write_bytes(train_recipe.train(config(run, "train.steps=3")).read_bytes())
+    late = train_recipe.train(config(run, "train.steps=60", "train.lr=3e-3"))
+    specs = ["minari:tdp/pointmaze/umaze-dense-v0", "minari:tdp/pointmaze/umaze-heldout-v0"]
+    rows = dataset_loss_recipe.score_checkpoints([early, late], specs, batches=4, batch_size=8, seed=3)
+    assert [(r["step"], r["dataset"], r["trained_on"]) for r in rows] == [
+        (3, specs[0], True), (3, specs[1], False), (60, specs[0], True), (60, specs[1], False)]
+    assert all(len(r["losses"]["loss_diffusion"]) == 4 and "loss_value" in r["losses"] for r in rows)
+    again = dataset_loss_recipe.score_checkpoints([late], specs[:1], batches=4, batch_size=8, seed=3)
+    assert again[0]["losses"] == rows[2]["losses"]  # same seed, same batches and noise
+    # 57 more steps of training lower the loss on the very batches the early weights were scored on
+    trained = [a - b for a, b in zip(rows[2]["losses"]["loss_diffusion"], rows[0]["losses"]["loss_diffusion"])]
+    assert max(trained) < 0
+    table = dataset_loss_recipe.format_table(rows)
+    assert table.count("\n") == 5 and "| no |" in table
+    data = load_offline_data(specs[0])
+    bundle, models, obs_norm, act_norm = load_trained(late)
+    losses = {"diffusion": train_recipe.make_losses(OmegaConf.create(bundle["config"]), models, bundle["obs_dim"],
+                                                       bundle["action_dim"])["diffusion"]}
+    state = torch.get_rng_state()
+    dataset_losses(losses, SegmentDataset(data, horizon=8, batch_size=8, normalizers=(obs_norm, act_norm)), 2)
+    assert torch.equal(torch.get_rng_state(), state)  # the caller's random stream is left as it was
+    with pytest.raises(ValueError, match="observation normalizer has size 3"):
+        SegmentDataset(data, horizon=8, batch_size=4,
+                       normalizers=(Normalizer(torch.zeros(3), torch.ones(3)), Normalizer(torch.zeros(2), torch.ones(2))))

@@ -195,6 +195,28 @@ def _se(x: np.ndarray) -> float:
     return float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
 
 
+def dataset_losses(losses: Mapping[str, torch.nn.Module], dataset, batches: int, seed: int = 0) -> dict[str, list[float]]:
+    """The ``loss_*`` terms of ``losses`` on ``batches`` segment batches of ``dataset`` (a
+    :class:`~torchrl_tdp.data.SegmentDataset`), one value per batch, without gradients.
+
+    Segments, noise and diffusion steps are drawn from ``seed`` alone (the global random stream
+    is restored after): models of one architecture scored on one dataset with one seed see the
+    same batches, so their per-batch losses pair.
+    """
+    if batches < 1:
+        raise ValueError(f"batches must be >= 1, got {batches}")
+    values: dict[str, list[float]] = {}
+    with torch.random.fork_rng(), torch.no_grad():
+        torch.manual_seed(seed)
+        for _ in range(batches):
+            batch = dataset.sample()
+            for loss in losses.values():
+                for key, value in loss(batch).items():
+                    if key.startswith("loss_"):
+                        values.setdefault(key, []).append(float(value))
+    return values
+
+
 def average_checkpoints(results: Mapping[int, dict[str, Any]],
                         ref_scores: tuple[float, float] | None = None) -> dict[str, Any]:
     """One result for several checkpoints of a run (``step -> result``, each evaluated on the

@@ -91,6 +91,7 @@ CONFIG_RULES = {
     "loss.condition_dropout": number(0, 1), "task.returns_scale": number(0, 1e9, low_open=True),
     "dataset.discount": number(0, 1, low_open=True), "dataset.reward_scale": number(-1e9, 1e9),
     "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1),
+    "dataset_loss.batches": integer(1), "dataset_loss.batch_size": integer(1),
 }
 
 
@@ -135,11 +136,14 @@ def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> Offlin
     return load_offline_data(cfg.dataset.spec)
 
 
-def make_dataset(cfg: DictConfig, data: OfflineData) -> SegmentDataset:
+def make_dataset(cfg: DictConfig, data: OfflineData, normalizers=None, batch_size: int | None = None) -> SegmentDataset:
+    """Training segments of ``data`` as ``cfg`` sets them up; ``normalizers`` (a checkpoint's)
+    instead of fitting them on ``data``."""
     return SegmentDataset(
-        data, horizon=cfg.profile.horizon, batch_size=cfg.train.batch_size, normalizer=cfg.dataset.normalizer,
-        discount=cfg.dataset.discount, termination_penalty=cfg.dataset.termination_penalty,
-        reward_scale=cfg.dataset.reward_scale, value_horizon=cfg.dataset.value_horizon,
+        data, horizon=cfg.profile.horizon, batch_size=batch_size or cfg.train.batch_size,
+        normalizer=cfg.dataset.normalizer, discount=cfg.dataset.discount,
+        termination_penalty=cfg.dataset.termination_penalty, reward_scale=cfg.dataset.reward_scale,
+        value_horizon=cfg.dataset.value_horizon, normalizers=normalizers,
     )
 
 

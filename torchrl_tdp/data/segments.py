@@ -174,7 +174,8 @@ class SegmentDataset:
     (rewards times ``reward_scale``, discounted by ``discount``, plus ``termination_penalty`` on
     terminal steps, to the episode's end or over ``value_horizon`` steps) and ``episode``; it samples ``[batch_size, horizon]`` segments with a
     ``mask``. TDP_Inv reads the same segments and ignores ``action`` in its diffusion loss
-    (``states_only=True``).
+    (``states_only=True``). ``normalizers`` (observation, action) replace the ones fitted on
+    ``data``: a checkpoint's, to score its model on other data (:func:`dataset_losses`).
     """
 
     def __init__(
@@ -189,14 +190,19 @@ class SegmentDataset:
         reward_scale: float = 1.0,
         value_horizon: int | None = None,
         generator: torch.Generator | None = None,
+        normalizers: tuple[Normalizer, Normalizer] | None = None,
     ):
         t = flat_steps(data)
         self.data = data
         self.horizon = horizon
         self.discount = discount
         self.reward_scale = reward_scale
-        self.obs_normalizer = Normalizer.fit(t["observation"], normalizer)
-        self.action_normalizer = Normalizer.fit(t["action"], normalizer)
+        if normalizers is None:
+            normalizers = (Normalizer.fit(t["observation"], normalizer), Normalizer.fit(t["action"], normalizer))
+        for name, norm in zip(("observation", "action"), normalizers):
+            if norm.dim != t[name].shape[-1]:
+                raise ValueError(f"the {name} normalizer has size {norm.dim}, the data's {name}s {t[name].shape[-1]}")
+        self.obs_normalizer, self.action_normalizer = normalizers
         values = discounted_returns(
             t["next", "reward"] * reward_scale, t["episode"], t["next", "terminated"], discount, termination_penalty,
             value_horizon,

@@ -75,7 +75,7 @@ def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, t
     assert out.with_suffix(".png").stat().st_size > 0
 
 
-def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hopper_data, tmp_path):
+def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config_or_dataset(hopper_data, tmp_path):
     run_dir = _run(tmp_path, "bc", "train.steps=10")
     _run(tmp_path, "bc", "train.steps=20")
     assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["step"] == 20
@@ -84,6 +84,11 @@ def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config(hoppe
     with pytest.raises(subprocess.CalledProcessError) as err:
         _run(tmp_path, "bc", "train.steps=30", "algo.actor_lr=1e-2")
     assert b"was trained with algo" in err.value.stderr
+    from torchrl_tdp.data.locomotion import generate_locomotion
+    generate_locomotion("hopper", "medium", 300, seed=3, dataset_id="tdp/hopper/medium-other-v0", progress=False)
+    with pytest.raises(subprocess.CalledProcessError) as err:
+        _run(tmp_path, "bc", "train.steps=30", "dataset.spec=minari:tdp/hopper/medium-other-v0")
+    assert b"was trained on minari:tdp/hopper/medium-v0" in err.value.stderr
 
 
 def test_the_score_averages_the_last_checkpoints_actors(hopper_data, tmp_path):

@@ -110,3 +110,16 @@ def check_dimensions(bundle: dict[str, Any], obs_dim: int, action_dim: int, wher
             f"checkpoint was trained on observations of size {bundle['obs_dim']} and actions of size "
             f"{bundle['action_dim']}, but {where} has observations of size {obs_dim} and actions of size {action_dim}"
         )
+
+
+def check_dataset(bundle: dict[str, Any], path: str | Path, dataset_id: str, fingerprint: str,
+                  allow_other: bool = False) -> None:
+    """Refuse to continue a checkpoint trained on another dataset (id or content fingerprint)
+    unless ``allow_other`` (``train.allow_other_dataset``: fine-tuning on it)."""
+    trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
+    if trained_on != (dataset_id, fingerprint) and not allow_other:
+        raise ValueError(
+            f"checkpoint {path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), not on "
+            f"{dataset_id} (fingerprint {fingerprint}): use another run_dir, or train.allow_other_dataset=true "
+            "to fine-tune on it"
+        )

@@ -49,7 +49,7 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.checkpoint import check_dataset, check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.data import load_offline_data  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import average_checkpoints, evaluate_planner  # noqa: E402
@@ -99,11 +99,7 @@ def _train(cfg: DictConfig) -> dict:
         if bundle.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
             raise ValueError(f"checkpoint {ckpt_path} was trained with algo {bundle.get('algo')}, not "
                              f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
-        trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
-        if trained_on != (data.dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
-            raise ValueError(f"checkpoint {ckpt_path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), "
-                             f"not on {data.dataset_id} (fingerprint {fingerprint}): use another run_dir, or "
-                             "train.allow_other_dataset=true to fine-tune on it")
+        check_dataset(bundle, ckpt_path, data.dataset_id, fingerprint, cfg.train.allow_other_dataset)
         loss.load_state_dict(bundle["models"])
         for name, state in bundle["optimizers"].items():
             optimizers[name].load_state_dict(state)

@@ -51,7 +51,7 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.checkpoint import check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.checkpoint import check_dataset, check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
@@ -237,13 +237,7 @@ def _check_compatible(cfg: DictConfig, bundle: dict, path: Path, dataset_id: str
             f"not {model_config(cfg)}: resume into another run_dir (or train.resume=false), or start "
             "(train.init_from) from a checkpoint of this profile"
         )
-    trained_on = (bundle.get("dataset_id"), bundle.get("dataset_fingerprint"))
-    if trained_on != (dataset_id, fingerprint) and not cfg.train.allow_other_dataset:
-        raise ValueError(
-            f"checkpoint {path} was trained on {trained_on[0]} (fingerprint {trained_on[1]}), not on "
-            f"{dataset_id} (fingerprint {fingerprint}): use another run_dir, or train.allow_other_dataset=true "
-            "to fine-tune on it"
-        )
+    check_dataset(bundle, path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
 
 
 def _init_weights(cfg: DictConfig, models, ema, dataset_id: str, fingerprint: str, obs_dim: int,

@@ -127,6 +127,8 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
     assert results["diffuser"]["denoise_steps_per_decision"] == 8
     out = Path(cfg.evaluate.out_dir)
     assert (out / "results.json").exists() and (out / "returns.png").exists() and (out / "plans.png").exists()
+    # the cell says which data the model trained on (Table 1 flags another generation than the data row's)
+    assert json.loads((out / "results.json").read_text())["dataset_fingerprint"] == load_checkpoint(ckpt)["dataset_fingerprint"]
     table = (out / "table.md").read_text()
     assert "| tdp |" in table and "Δ vs unguided (paired)" in table and "Δ vs bc (paired)" in table
     lines = demo_recipe.verdict(results).split("\n")

@@ -477,7 +477,7 @@ class Runner:
         result = dict(payload["results"][name])
         result.pop("rollouts", None)
         result["checkpoint_step"] = payload["step"]
-        if "dataset_fingerprint" in payload:  # a baseline's: the data it trained on
+        if payload.get("dataset_fingerprint"):  # the data the model or policy trained on
             result["dataset_fingerprint"] = payload["dataset_fingerprint"]
         return result
 

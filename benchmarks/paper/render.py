@@ -122,8 +122,9 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
 
 def _trained_on_other_data(rows: dict[str, Pooled | None]) -> tuple[str | None, dict[str, list[tuple[int, str]]]]:
     """The dataset row's fingerprint and the rows whose cells record training data (a fingerprint)
-    other than it: method -> [(seed, fingerprint)]. Cells recording none (planners, older
-    baselines) are not flagged, nor is anything when the dataset row records no fingerprint."""
+    other than it: method -> [(seed, fingerprint)]. Cells recording none (planner cells before
+    evaluate.py wrote it, older baselines) are not flagged, nor is anything when the dataset row
+    records no fingerprint."""
     data = rows.get("data")
     expected = data.results[0].get("fingerprint") if data is not None and data.results else None
     if expected is None:

@@ -118,7 +118,8 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
 
     def write_results() -> None:
         (out_dir / "results.json").write_text(json.dumps(
-            {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"], "step": bundle["step"],
+            {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"],
+             "dataset_fingerprint": bundle.get("dataset_fingerprint"), "step": bundle["step"],
              "max_steps": max_steps, "results": results}, indent=2))
 
     for name, planner in planners.items():

@@ -182,7 +182,7 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     assert slim.stat().st_mtime_ns == written and check_zoo(zoo_dir) == []
     protocol = {**protocol, "train": {**protocol["train"], "planner_steps": {"default": 5}}}  # trained longer now
     longer = harness.table_cells(protocol, "table1")[-1]
-    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir) is None  # the zoo's copy is too short
+    assert harness.zoo_model("hopper_medium-cpu-s0", zoo_dir) == (slim, 4)  # the zoo's copy is too short
     assert harness.read_cell(longer) is None and longer.path.exists()  # the 4-step cell is stale: not shown
     row = next(line for line in render.render_table1(protocol).splitlines() if line.startswith("| TDP |"))
     assert row.startswith(f"| TDP | {render.NOT_RUN} |")
@@ -191,8 +191,7 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
     assert [Path(c[1]).name for c in dry.commands] == ["train.py", "evaluate.py"] * 2  # its stale calibration too
     assert "train.steps=5" in dry.commands[0]
     assert f"train.init_from={slim}" in dry.commands[0]  # trained on from the zoo's 4 steps, not from scratch
-    assert harness.zoo_model("hopper_medium-cpu-s0", 5, zoo_dir, fewer=True) == slim
-    assert harness.zoo_model("hopper_medium-cpu-s0", 4, zoo_dir, fewer=True) is None
+    assert harness.zoo_model("hopper_medium-cpu-s2", zoo_dir) is None
     data = bytearray(slim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     slim.write_bytes(bytes(data))

@@ -426,11 +426,10 @@ class Runner:
         ckpt = run_dir / "checkpoint.pt"
         start = []
         if not ckpt.exists():
-            zoo = zoo_model(run_dir.name, steps, self.zoo_dir)
-            if zoo is not None:
+            zoo, zoo_steps = zoo_model(run_dir.name, self.zoo_dir) or (None, None)
+            if zoo_steps == steps:
                 return [f"evaluate.checkpoint={self._rel(zoo)}"], []
-            shorter = zoo_model(run_dir.name, steps, self.zoo_dir, fewer=True)
-            start = [f"train.init_from={self._rel(shorter)}"] if shorter is not None else []
+            start = [f"train.init_from={self._rel(zoo)}"] if zoo is not None and zoo_steps < steps else []
         elif (trained := load_checkpoint(ckpt)["step"]) > steps:
             raise ValueError(f"{ckpt} was trained for {trained} steps, more than the protocol's {steps} for "
                              f"{cell.task}: its cells would be stale; move it away or raise train.planner_steps")
@@ -577,16 +576,13 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
     return out
 
 
-def zoo_model(name: str, steps: int, zoo_dir: Path | None = None, fewer: bool = False) -> Path | None:
-    """The zoo's checkpoint of model ``name`` when it was trained for exactly ``steps`` (with
-    ``fewer``: for fewer steps), else None."""
+def zoo_model(name: str, zoo_dir: Path | None = None) -> tuple[Path, int] | None:
+    """The zoo's checkpoint of model ``name`` and the steps it was trained for, or None."""
     from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
 
     zoo_dir = zoo_dir or ZOO
     entry = read_manifest(zoo_dir)["models"].get(name)
-    if entry is None or not (entry["steps"] < steps if fewer else entry["steps"] == steps):
-        return None
-    return zoo_checkpoint(name, zoo_dir)
+    return None if entry is None else (zoo_checkpoint(name, zoo_dir), entry["steps"])
 
 
 def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
@@ -612,10 +608,12 @@ def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
         steps = {s["checkpoint_step"] for s in cell_scores.values()}
         if len(steps) != 1:
             raise ValueError(f"the cells of {run_dir.name} were evaluated at different steps {sorted(steps)}")
-        trained = run_dir / "checkpoint.pt"
-        source = trained if trained.exists() else zoo_model(run_dir.name, steps.pop(), zoo_dir)  # evaluated from the zoo
+        source = run_dir / "checkpoint.pt"
+        if not source.exists():  # evaluated from the zoo
+            zoo, zoo_steps = zoo_model(run_dir.name, zoo_dir) or (None, None)
+            source = zoo if zoo_steps == steps.pop() else None
         if source is None:
-            raise FileNotFoundError(f"the model behind the cells of {run_dir.name} is neither in {trained} nor in the zoo")
+            raise FileNotFoundError(f"the model behind the cells of {run_dir.name} is neither in {run_dir} nor in the zoo")
         add_to_zoo(source, run_dir.name, {"scores": cell_scores}, zoo_dir or ZOO)
         added.append(run_dir.name)
     return added

@@ -14,6 +14,7 @@ on a dataset, so the differences between checkpoints are paired. Writes
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import hydra
@@ -35,7 +36,8 @@ def _mean_se(values) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else 0.0
 
 
-def score_checkpoints(checkpoints, datasets, batches: int, batch_size: int, seed: int) -> list[dict]:
+def score_checkpoints(checkpoints: Sequence[str | Path], datasets: Sequence[str], batches: int, batch_size: int,
+                      seed: int) -> list[dict]:
     """One row per (checkpoint, dataset): its step, the dataset's fingerprint, whether the
     checkpoint trained on it, and each ``loss_*`` term per batch."""
     loaded = {spec: load_offline_data(spec) for spec in datasets}

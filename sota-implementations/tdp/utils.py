@@ -15,6 +15,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from torchrl_tdp.checkpoint import check_dimensions
 from torchrl_tdp.data import SegmentDataset, load_offline_data
+from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS, OfflineData
 from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
@@ -136,7 +137,8 @@ def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> Offlin
     return load_offline_data(cfg.dataset.spec)
 
 
-def make_dataset(cfg: DictConfig, data: OfflineData, normalizers=None, batch_size: int | None = None) -> SegmentDataset:
+def make_dataset(cfg: DictConfig, data: OfflineData, normalizers: tuple[Normalizer, Normalizer] | None = None,
+                 batch_size: int | None = None) -> SegmentDataset:
     """Training segments of ``data`` as ``cfg`` sets them up; ``normalizers`` (a checkpoint's)
     instead of fitting them on ``data``."""
     return SegmentDataset(

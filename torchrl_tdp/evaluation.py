@@ -184,14 +184,15 @@ def _return_stats(returns: Sequence[float], ref_scores: tuple[float, float] | No
     normalized score (0-100) when ``ref_scores`` are given."""
     returns_np = np.asarray(returns, dtype=float)
     out: dict[str, Any] = {"episodes": len(returns_np), "return_mean": float(returns_np.mean()),
-                           "return_se": _se(returns_np), "returns": [float(x) for x in returns_np]}
+                           "return_se": standard_error(returns_np), "returns": [float(x) for x in returns_np]}
     if ref_scores is not None:
         scores = normalized_score(returns_np, *ref_scores)
-        out.update(ref_scores=list(ref_scores), score_mean=float(scores.mean()), score_se=_se(scores))
+        out.update(ref_scores=list(ref_scores), score_mean=float(scores.mean()), score_se=standard_error(scores))
     return out
 
 
-def _se(x: np.ndarray) -> float:
+def standard_error(x: np.ndarray) -> float:
+    """The standard error of the mean of ``x`` (0 for a single value)."""
     return float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
 
 
@@ -301,5 +302,4 @@ def paired_difference(result: dict[str, Any], baseline: dict[str, Any]) -> tuple
     if "score_mean" in result and "score_mean" in baseline and result.get("ref_scores"):
         low, high = result["ref_scores"]
         diff = diff * 100.0 / (high - low)
-    se = float(diff.std(ddof=1) / math.sqrt(diff.size)) if diff.size > 1 else 0.0
-    return float(diff.mean()), se
+    return float(diff.mean()), standard_error(diff)

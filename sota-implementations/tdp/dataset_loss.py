@@ -26,14 +26,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from utils import make_dataset, make_losses, set_cpu_math, validate_config  # noqa: E402
 
 from torchrl_tdp.data import load_offline_data  # noqa: E402
-from torchrl_tdp.evaluation import dataset_losses  # noqa: E402
+from torchrl_tdp.evaluation import dataset_losses, standard_error  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.runs import write_json_atomic  # noqa: E402
 
 
 def _mean_se(values) -> tuple[float, float]:
     x = np.asarray(values, dtype=float)
-    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else 0.0
+    return float(x.mean()), standard_error(x)
 
 
 def score_checkpoints(checkpoints: Sequence[str | Path], datasets: Sequence[str], batches: int, batch_size: int,
@@ -41,6 +41,7 @@ def score_checkpoints(checkpoints: Sequence[str | Path], datasets: Sequence[str]
     """One row per (checkpoint, dataset): its step, the dataset's fingerprint, whether the
     checkpoint trained on it, and each ``loss_*`` term per batch."""
     loaded = {spec: load_offline_data(spec) for spec in datasets}
+    fingerprints = {spec: data.fingerprint() for spec, data in loaded.items()}
     rows = []
     for path in checkpoints:
         bundle, models, obs_norm, act_norm = load_trained(path)
@@ -50,8 +51,8 @@ def score_checkpoints(checkpoints: Sequence[str | Path], datasets: Sequence[str]
             dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm), batch_size=batch_size)
             rows.append({
                 "checkpoint": str(path), "step": bundle["step"], "dataset": spec,
-                "dataset_fingerprint": data.fingerprint(),
-                "trained_on": data.fingerprint() == bundle.get("dataset_fingerprint"),
+                "dataset_fingerprint": fingerprints[spec],
+                "trained_on": fingerprints[spec] == bundle.get("dataset_fingerprint"),
                 "losses": dataset_losses(losses, dataset, batches, seed),
             })
     return rows

@@ -64,6 +64,14 @@ def test_table_cells_cover_the_protocol(protocol):
     cooler = temperature["tdp_unguided@noise=0.5"]  # the planner's own key, so the zoo records the setting
     assert cooler.planner == "unguided" and cooler.overrides == ("planners.unguided.noise_scale=0.5",)
     assert cooler.calibrated == "value"  # the threshold calibrated at noise_scale 1
+    sizes = {c.name: c for c in harness.table_cells(harness.load_protocol(), "model_size", ["hopper_medium"])}
+    assert sizes["tdp@noise=0.5"] == temperature["tdp@noise=0.5"]  # the cpu model's cells are the temperature table's
+    wide = sizes["tdp_wide@noise=0.5"]
+    assert wide.profile == "cpu_wide" and wide.overrides == ("planners.tdp.noise_scale=0.5",)
+    assert wide.dependencies()[0].name == "calibration-cpu_wide-value"  # calibrated on the wide model itself
+    assert harness._profile("cpu_wide")["dim"] == 2 * harness._profile("cpu")["dim"]
+    assert {k: v for k, v in harness._profile("cpu_wide").items() if k not in ("name", "dim")} == \
+        {k: v for k, v in harness._profile("cpu").items() if k not in ("name", "dim")}  # only the width differs
     longer = copy.deepcopy(harness.load_protocol())
     longer["train"]["planner_steps"]["walker2d_medium"] = 90000
     steps = {(c.task, c.algo is None): c.steps for c in harness.table_cells(longer, "table1",
@@ -100,6 +108,20 @@ def test_table1s_delta_vs_bc_pairs_with_the_higher_scoring_bc(protocol):
     assert delta["BC (torchrl BCLoss, likelihood)"] == "-"
     by_seed = {line.split("|")[1].strip(): line.split("|")[3].strip() for line in text.splitlines() if line.startswith("| ")}
     assert by_seed["BC (torchrl BCLoss, likelihood)"] == "40.0 / 60.0" and by_seed["TDP"] == "-"  # one seed: no split
+
+
+def test_model_size_pairs_the_wide_model_with_the_cpu_model_and_the_likelihood_bc(protocol):
+    for method, returns in [("bc_nll", [50.0, 70.0]), ("tdp", [40.0, 60.0]), ("tdp_wide", [45.0, 75.0])]:
+        cell = harness.method_cell(protocol, "hopper_medium", 0, method)
+        harness.write_json_atomic(cell.path, {"result": {
+            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
+            "checkpoints": list(range(cell.checkpoints or 1))}})
+    rows = [line.split("|")[1:-1] for line in render.render_model_size(protocol, ["hopper_medium"]).splitlines()
+            if line.startswith("| hopper_medium")]
+    tdp = next(r for r in rows if r[1].strip() == "TDP" and r[2].strip() == "1")
+    assert [x.strip() for x in tdp[3:]] == ["50.0 ± 10.0", "60.0 ± 15.0", "+10.0 ± 5.0", "+0.0 ± 5.0"]
+    cooler = next(r for r in rows if r[1].strip() == "TDP" and r[2].strip() == "0.5")
+    assert cooler[3].strip() == cooler[4].strip() == "not run"
 
 
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):

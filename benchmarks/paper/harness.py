@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 RUNS = ROOT / "runs" / "paper"
-TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature")
+TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature", "model_size")
 
 
 def load_protocol(path: Path = HERE / "protocol.yaml") -> dict[str, Any]:
@@ -138,6 +138,11 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
     def cell(method, name=None, overrides=(), **changes):
         return method_cell(protocol, task, seed, method, name, tuple(overrides), **changes)
 
+    def at_temperatures(method):  # the method's cell and its cells at each of the table's noise scales
+        planner = protocol["methods"][method]["planner"]
+        return [cell(method), *(cell(method, temperature_name(method, scale), [f"planners.{planner}.noise_scale={scale}"])
+                                for scale in spec.get("noise_scales", ()))]
+
     if table == "table1":
         return [cell(m) for m in spec["methods"]]
     if table == "fig3":
@@ -173,13 +178,10 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
                   for stride in spec["ddim_strides"]]
         return [cell("diffuser"), cell("tdp"), *sorted(sweep, key=lambda c: sweep_calls(protocol, c.name))]
     if table == "temperature":  # each planner at its sampling temperatures, beside the BC rows
-        out = [cell(m) for m in spec["baselines"]]
-        for method in spec["methods"]:
-            planner = protocol["methods"][method]["planner"]
-            out.append(cell(method))
-            out += [cell(method, temperature_name(method, scale), [f"planners.{planner}.noise_scale={scale}"])
-                    for scale in spec["noise_scales"]]
-        return out
+        return [cell(m) for m in spec["baselines"]] + [c for m in spec["methods"] for c in at_temperatures(m)]
+    if table == "model_size":  # each planner on the cpu model and on the wider one, at each temperature, beside BC
+        return [cell(m) for m in spec["baselines"]] + [c for pair in spec["widths"].items() for m in pair
+                                                       for c in at_temperatures(m)]
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
 
 

@@ -45,6 +45,8 @@ methods:
   tdp_unguided: {profile: cpu, planner: unguided, calibrated: value}
   tdp_bc: {profile: cpu, planner: bc, calibrated: value}
   tdp_inv: {profile: cpu_inv, planner: tdp, calibrated: value}
+  tdp_wide: {profile: cpu_wide, planner: tdp, calibrated: value}
+  tdp_wide_unguided: {profile: cpu_wide, planner: unguided, calibrated: value}
 
 tables:
   table1:
@@ -72,4 +74,11 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium]
     noise_scales: [0.5, 0.25]
     methods: [tdp, tdp_unguided, diffuser]
+    baselines: [bc, bc_nll]
+  model_size:                 # not in the paper: the sanity bar's other remedy (REPRODUCTION.md claim 9), the same
+                              # planners on a U-Net twice as wide (profile cpu_wide, dim 32: 1.51M parameters with the
+                              # value guide and inverse dynamics, vs the cpu profile's 0.39M), trained for the same steps
+    tasks: [hopper_medium_expert, hopper_medium_replay, walker2d_medium]
+    widths: {tdp: tdp_wide, tdp_unguided: tdp_wide_unguided}   # the cpu profile's method -> the same on cpu_wide
+    noise_scales: [0.5]       # also sampled at half temperature (the temperature table's remedy), on both widths
     baselines: [bc, bc_nll]

@@ -32,6 +32,7 @@ NAMES = {
     "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser", "tdp": "TDP", "tdp_inv": "TDP_Inv",
     "tdp_all": "TDP_All (all M carried)", "tdp_best": "TDP_Best (best 1 carried)",
     "warm_start": "Warm-Start", "tree_warm_start": "Tree-Warm-Start", "ddim": "DDIM",
+    "tdp_wide": "TDP (cpu_wide)", "tdp_wide_unguided": "control: TDP without guidance (cpu_wide)",
 }
 NOT_RUN = "not run"
 DATA_NOTE = ("Ours: data made here (gymnasium v5 MuJoCo from the committed PPO behaviour policies; "
@@ -350,8 +351,30 @@ def render_temperature(protocol: dict, tasks: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
+def render_model_size(protocol: dict, tasks: list[str] | None = None) -> str:
+    spec, tasks, pooled = _finished(protocol, "model_size", tasks)
+    bar = "bc_nll"
+    lines = ["## Model size (not in the paper)", "", DATA_NOTE,
+             "Each planner on the cpu profile's model (U-Net dim 16) and on one twice as wide (profile cpu_wide, dim 32), "
+             "same data, seed and steps, each with its own calibrated threshold; at the model's own sampling temperature "
+             "(1) and with every noise halved (0.5). Δ: paired over the shared evaluation episodes. BC rows: the "
+             f"policy's score (no U-Net). The bar is {NAMES[bar]} (REPRODUCTION.md claim 9).", "",
+             f"| task | method | noise scale | cpu | cpu_wide | Δ wide vs cpu | Δ wide vs {NAMES[bar]} |",
+             "|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        for method in spec["baselines"]:
+            lines.append(f"| {task} | {NAMES[method]} | - | {_score(pooled.get((task, method)))} | - | - | - |")
+        for method, wide in spec["widths"].items():
+            for scale in (1, *spec["noise_scales"]):
+                def at(m):
+                    return pooled.get((task, m if scale == 1 else temperature_name(m, scale)))
+                lines.append(f"| {task} | {NAMES[method]} | {scale:g} | {_score(at(method))} | {_score(at(wide))} | "
+                             f"{_delta(at(wide), at(method))} | {_delta(at(wide), pooled.get((task, bar)))} |")
+    return "\n".join(lines)
+
+
 RENDERERS = {"table1": render_table1, "fig3": render_fig3, "table2": render_table2, "fig5": render_fig5,
-             "table4": render_table4, "temperature": render_temperature}
+             "table4": render_table4, "temperature": render_temperature, "model_size": render_model_size}
 
 
 def render(protocol: dict, table: str, tasks: list[str] | None = None) -> Path:

@@ -10,7 +10,7 @@
 Tables: table1 (Table 1 / 3: scores and decisions/s), fig3 (Fig. 3 / 4: fixed replanning
 intervals), table2 (candidate selection), fig5 (value vs state criterion), table4 (WS / TWS /
 DDIM step sweeps), temperature (not in the paper: the planners at lower sampling temperatures,
-beside BC). The protocol (steps, seeds, episodes, calibration) is
+beside BC), model_size (not in the paper: the planners on a U-Net twice as wide, beside BC). The protocol (steps, seeds, episodes, calibration) is
 ``benchmarks/paper/protocol.yaml``. Each finished cell is written to
 ``benchmarks/paper/results/cells/`` at once (a killed run resumes at the first missing cell);
 the tables go to ``benchmarks/paper/results/<table>.md`` with the figures beside them. Two

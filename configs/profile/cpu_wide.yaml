@@ -1,0 +1,21 @@
+# the cpu profile at twice the width (dim 32): the sanity bar's "size the model up" (benchmarks/paper model_size table)
+name: cpu_wide
+horizon: 20
+num_steps: 20
+kappa: 1
+dim: 32
+dim_mults: [1, 2, 4]
+kernel_size: 5
+level_conditioning: position
+prediction: x0          # Diffuser: predict_epsilon=False (epsilon amplifies errors 30x at level K)
+value_hidden: 128
+states_only: false
+inverse_hidden: 256
+condition_dim: 0          # 1: a return-conditioned denoiser (Decision Diffuser, profile cpu_dd)
+train_steps: 6000
+batch_size: 32
+num_candidates: 16
+top_m: 4
+eval_episodes: 5
+eval_envs: 5
+lr: 1.0e-3           # short CPU runs learn faster with a higher rate than Diffuser's 2e-4

@@ -65,10 +65,11 @@ def test_table_cells_cover_the_protocol(protocol):
     assert cooler.planner == "unguided" and cooler.overrides == ("planners.unguided.noise_scale=0.5",)
     assert cooler.calibrated == "value"  # the threshold calibrated at noise_scale 1
     sizes = {c.name: c for c in harness.table_cells(harness.load_protocol(), "model_size", ["hopper_medium"])}
-    assert sizes["tdp@noise=0.5"] == temperature["tdp@noise=0.5"]  # the cpu model's cells are the temperature table's
+    assert sizes["tdp@noise=0.5"].overrides == temperature["tdp@noise=0.5"].overrides  # the temperature table's cells
     wide = sizes["tdp_wide@noise=0.5"]
     assert wide.profile == "cpu_wide" and wide.overrides == ("planners.tdp.noise_scale=0.5",)
     assert wide.dependencies()[0].name == "calibration-cpu_wide-value"  # calibrated on the wide model itself
+    assert {c.seed for c in sizes.values()} == {1}  # the table's own seed, not the protocol's first
     assert harness._profile("cpu_wide")["dim"] == 2 * harness._profile("cpu")["dim"]
     assert {k: v for k, v in harness._profile("cpu_wide").items() if k not in ("name", "dim")} == \
         {k: v for k, v in harness._profile("cpu").items() if k not in ("name", "dim")}  # only the width differs
@@ -112,7 +113,7 @@ def test_table1s_delta_vs_bc_pairs_with_the_higher_scoring_bc(protocol):
 
 def test_model_size_pairs_the_wide_model_with_the_cpu_model_and_the_likelihood_bc(protocol):
     for method, returns in [("bc_nll", [50.0, 70.0]), ("tdp", [40.0, 60.0]), ("tdp_wide", [45.0, 75.0])]:
-        cell = harness.method_cell(protocol, "hopper_medium", 0, method)
+        cell = harness.method_cell(protocol, "hopper_medium", 1, method)
         harness.write_json_atomic(cell.path, {"result": {
             "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
             "checkpoints": list(range(cell.checkpoints or 1))}})

@@ -118,9 +118,13 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
 
 
 def seeds_for(protocol: dict, task: str, table: str) -> list[int]:
-    """Training seeds of ``task`` in ``table``: table1 uses every seed, the sweeps the first."""
+    """Training seeds of ``task`` in ``table``: table1 uses every seed, a table naming its own ``seed`` that one,
+    the others the first."""
     seeds = protocol["seeds"].get(task, protocol["seeds"]["default"])
-    return list(seeds) if table == "table1" else list(seeds[:1])
+    if table == "table1":
+        return list(seeds)
+    own = protocol["tables"][table].get("seed")
+    return [own] if own is not None else list(seeds[:1])
 
 
 def table_cells(protocol: dict, table: str, tasks: list[str] | None = None,

@@ -79,6 +79,8 @@ tables:
                               # planners on a U-Net twice as wide (profile cpu_wide, dim 32: 1.51M parameters with the
                               # value guide and inverse dynamics, vs the cpu profile's 0.39M), trained for the same steps
     tasks: [hopper_medium_expert, hopper_medium_replay, walker2d_medium]
+    seed: 1                   # both widths trained here on this machine's generation of the data (the seed-0 cpu
+                              # models of these tasks trained on another's), so a pair differs in its width alone
     widths: {tdp: tdp_wide, tdp_unguided: tdp_wide_unguided}   # the cpu profile's method -> the same on cpu_wide
     noise_scales: [0.5]       # also sampled at half temperature (the temperature table's remedy), on both widths
     baselines: [bc, bc_nll]

@@ -545,8 +545,10 @@ class Pooled:
                                  f"fingerprints {sorted(map(str, fingerprints))}")
             r = self.results[0]
             return r.get("score_mean", r["return_mean"]), r.get("score_se", r["return_se"]), r["episodes"]
+        from torchrl_tdp.evaluation import standard_error
+
         s = self.scores()
-        return float(s.mean()), float(s.std(ddof=1) / math.sqrt(s.size)) if s.size > 1 else 0.0, int(s.size)
+        return float(s.mean()), standard_error(s), int(s.size)
 
     def mean(self, key: str) -> float | None:
         values = [r[key] for r in self.results if key in r]
@@ -568,8 +570,10 @@ def paired(a: Pooled, b: Pooled) -> tuple[float, float] | None:
         diffs.append(sa - sb)
     if not diffs:
         return None
+    from torchrl_tdp.evaluation import standard_error
+
     d = np.concatenate(diffs)
-    return float(d.mean()), float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else 0.0
+    return float(d.mean()), standard_error(d)
 
 
 def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:

@@ -145,7 +145,7 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
     def at_temperatures(method):  # the method's cell and its cells at each of the table's noise scales
         planner = protocol["methods"][method]["planner"]
         return [cell(method), *(cell(method, temperature_name(method, scale), [f"planners.{planner}.noise_scale={scale}"])
-                                for scale in spec.get("noise_scales", ()))]
+                                for scale in spec["noise_scales"])]
 
     if table == "table1":
         return [cell(m) for m in spec["methods"]]

@@ -366,10 +366,9 @@ def render_model_size(protocol: dict, tasks: list[str] | None = None) -> str:
             lines.append(f"| {task} | {NAMES[method]} | - | {_score(pooled.get((task, method)))} | - | - | - |")
         for method, wide in spec["widths"].items():
             for scale in (1, *spec["noise_scales"]):
-                def at(m):
-                    return pooled.get((task, m if scale == 1 else temperature_name(m, scale)))
-                lines.append(f"| {task} | {NAMES[method]} | {scale:g} | {_score(at(method))} | {_score(at(wide))} | "
-                             f"{_delta(at(wide), at(method))} | {_delta(at(wide), pooled.get((task, bar)))} |")
+                on_cpu, on_wide = (pooled.get((task, m if scale == 1 else temperature_name(m, scale))) for m in (method, wide))
+                lines.append(f"| {task} | {NAMES[method]} | {scale:g} | {_score(on_cpu)} | {_score(on_wide)} | "
+                             f"{_delta(on_wide, on_cpu)} | {_delta(on_wide, pooled.get((task, bar)))} |")
     return "\n".join(lines)
 
 

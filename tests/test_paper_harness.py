@@ -426,3 +426,14 @@ def test_a_baseline_method_with_overrides_trains_in_its_own_run_dir(protocol):
     assert "/baselines/hopper_medium-cql_per_state-s0 " in command  # its run dir named by the method
     assert command.endswith("algo.penalty=per_state logger.backend=csv") and "algo.penalty" not in plain
     assert "hopper_medium-cql-s0" in plain
+
+
+def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_episodes(maze_data):
+    from torchrl_tdp.data import load_offline_data
+
+    result = harness.dataset_result("pointmaze_umaze")
+    data = load_offline_data("minari:tdp/pointmaze/umaze-dense-v0")
+    scores = data.normalized_score(data.episode_returns().numpy())
+    assert result["episodes"] == 4 and result["fingerprint"] == data.fingerprint()
+    assert result["score_mean"] == pytest.approx(scores.mean())
+    assert result["score_se"] == pytest.approx(scores.std(ddof=1) / 2.0) and result["score_se"] > 0

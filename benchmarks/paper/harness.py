@@ -496,16 +496,17 @@ def dataset_result(task: str) -> dict:
     from omegaconf import OmegaConf
 
     from torchrl_tdp.data import load_offline_data
+    from torchrl_tdp.evaluation import standard_error
 
     spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
     data = load_offline_data(spec)
     returns = data.episode_returns().numpy()
     result = {"episodes": int(returns.size), "return_mean": float(returns.mean()),
-              "return_se": float(returns.std(ddof=1) / math.sqrt(returns.size)), "dataset": data.dataset_id,
+              "return_se": standard_error(returns), "dataset": data.dataset_id,
               "fingerprint": data.fingerprint()}
     if data.ref_min_score is not None:
         scores = data.normalized_score(returns)
-        result.update(score_mean=float(scores.mean()), score_se=float(scores.std(ddof=1) / math.sqrt(scores.size)))
+        result.update(score_mean=float(scores.mean()), score_se=standard_error(np.asarray(scores)))
     return result
 
 

@@ -16,7 +16,7 @@ import demo as demo_recipe  # noqa: E402
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
-from utils import RunLock, make_eval_env, make_planners  # noqa: E402
+from utils import RunLock, make_eval_env, make_optimizer, make_planners, model_config  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
@@ -74,6 +74,26 @@ def test_killed_run_resumes_at_saved_step_with_same_state(maze_data, tmp_path, m
     assert a["optimizer"]["state"].keys() == b["optimizer"]["state"].keys()
     for k in a["optimizer"]["state"]:
         torch.testing.assert_close(a["optimizer"]["state"][k]["exp_avg"], b["optimizer"]["state"][k]["exp_avg"])
+
+
+def test_the_training_optimizer_takes_the_per_tensor_adamw_steps_to_the_bit(tmp_path):
+    """The zoo's models were trained with PyTorch's per-tensor AdamW: retraining them reproduces them."""
+    from torchrl_tdp.factory import make_models
+
+    cfg = config(tmp_path / "run")
+    fast, reference = (make_models(model_config(cfg), 4, 2) for _ in range(2))
+    reference.load_state_dict(fast.state_dict())
+    start = [p.detach().clone() for p in fast.parameters()]
+    optimizers = [make_optimizer(cfg, fast), torch.optim.AdamW(reference.parameters(), lr=cfg.train.lr,
+                                                               weight_decay=cfg.train.weight_decay, foreach=False)]
+    for step in range(3):
+        for models, optimizer in zip((fast, reference), optimizers):
+            torch.manual_seed(step)
+            for p in models.parameters():
+                p.grad = torch.randn_like(p)
+            optimizer.step()
+    assert all(torch.equal(a, b) for a, b in zip(fast.parameters(), reference.parameters()))
+    assert not any(torch.equal(a, b) for a, b in zip(fast.parameters(), start))
 
 
 def test_failed_write_keeps_previous_checkpoint(tmp_path, monkeypatch):

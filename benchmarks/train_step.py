@@ -1,0 +1,80 @@
+"""Training steps per second of the TDP recipe with each AdamW implementation, A/B in one process.
+
+    python benchmarks/train_step.py --task hopper_medium --profile cpu --rounds 6 --steps 30
+
+The recipe's training step (a segment batch, the summed losses, backward, per-model gradient
+clipping, the optimizer step) on one model, alternating PyTorch's per-tensor AdamW (its CPU
+default), ``foreach=True`` (the recipe's, ``make_optimizer``) and ``fused=True`` round by round,
+so that every implementation sees the same machine load. Prints the median steps/s of each,
+its ratio to the per-tensor loop, and the optimizer step alone in ms. Needs the task's dataset.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+from utils import LossSum, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
+
+from torchrl_tdp.factory import make_models  # noqa: E402
+
+IMPLEMENTATIONS = {"per-tensor": {"foreach": False}, "foreach": {"foreach": True}, "fused": {"fused": True}}
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="hopper_medium")
+    parser.add_argument("--profile", default="cpu")
+    parser.add_argument("--rounds", type=int, default=6)
+    parser.add_argument("--steps", type=int, default=30, help="training steps per implementation per round")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"task={args.task}", f"profile={args.profile}", "run_dir=/tmp/train_step"])
+    data = make_offline_data(cfg)
+    dataset = make_dataset(cfg, data)
+    models = make_models(model_config(cfg), dataset.obs_dim, dataset.action_dim)
+    loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim))
+    optimizers = {name: torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay,
+                                          **kwargs) for name, kwargs in IMPLEMENTATIONS.items()}
+    optimizer_ms = {name: [] for name in optimizers}
+
+    def step(name: str) -> None:
+        total, _ = loss_sum(dataset.sample())
+        optimizers[name].zero_grad(set_to_none=True)
+        total.backward()
+        for module in models.values():
+            torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
+        start = time.perf_counter()
+        optimizers[name].step()
+        optimizer_ms[name].append(1000 * (time.perf_counter() - start))
+
+    for name in optimizers:  # warm-up, and every optimizer has its state
+        for _ in range(3):
+            step(name)
+    rates = {name: [] for name in optimizers}
+    for _ in range(args.rounds):
+        for name in optimizers:
+            start = time.perf_counter()
+            for _ in range(args.steps):
+                step(name)
+            rates[name].append(args.steps / (time.perf_counter() - start))
+    base = rates["per-tensor"]
+    out = {name: {"steps_per_s": statistics.median(r), "ratio": statistics.median(b / a for a, b in zip(base, r)),
+                  "optimizer_step_ms": statistics.median(optimizer_ms[name])} for name, r in rates.items()}
+    print(f"| AdamW | steps/s ({args.task}, {args.profile}) | vs per-tensor | optimizer step ms |\n|---|---|---|---|")
+    for name, row in out.items():
+        print(f"| {name} | {row['steps_per_s']:.2f} | {row['ratio']:.2f}x | {row['optimizer_step_ms']:.1f} |")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -482,3 +482,12 @@ def test_dataset_loss_scores_each_checkpoints_weights_on_paired_batches(maze_dat
     with pytest.raises(ValueError, match="observation normalizer has size 3"):
         SegmentDataset(data, horizon=8, batch_size=4,
                        normalizers=(Normalizer(torch.zeros(3), torch.ones(3)), Normalizer(torch.zeros(2), torch.ones(2))))
+
+
+def test_the_train_step_benchmark_times_each_adamw_on_the_recipes_training_step(maze_data):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import train_step
+
+    out = train_step.main(["--task", "pointmaze_umaze", "--rounds", "1", "--steps", "1"])
+    assert set(out) == {"per-tensor", "foreach", "fused"} and out["per-tensor"]["ratio"] == 1.0
+    assert all(row["steps_per_s"] > 0 and row["optimizer_step_ms"] > 0 for row in out.values())

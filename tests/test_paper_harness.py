@@ -437,3 +437,33 @@ def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_epi
     assert result["episodes"] == 4 and result["fingerprint"] == data.fingerprint()
     assert result["score_mean"] == pytest.approx(scores.mean())
     assert result["score_se"] == pytest.approx(scores.std(ddof=1) / 2.0) and result["score_se"] > 0
+
+
+def test_fig3_draws_each_method_in_one_colour_in_every_panel(protocol, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = ["hopper_medium", "hopper_medium_replay"]
+    diffuser, tdp_fixed = harness.fig3_name("diffuser", 1), harness.fig3_name("tdp_fixed", 1)
+    wanted = {("hopper_medium", diffuser), ("hopper_medium", tdp_fixed), ("hopper_medium_replay", tdp_fixed)}
+    for cell in harness.table_cells(protocol, "fig3", tasks):
+        if (cell.task, cell.name) in wanted:
+            harness.write_json_atomic(cell.path, {"result": {"returns": [10.0, 20.0], "ref_scores": [0.0, 100.0],
+                                                             "checkpoint_step": cell.steps}})
+    drawn = {}
+
+    def figure(path, tasks, draw, *args, **kwargs):
+        for task in tasks:
+            drawn[task] = plt.figure().add_subplot()
+            draw(drawn[task], task)
+        return path
+
+    monkeypatch.setattr(render, "_figure", figure)
+    render.render_fig3(protocol, tasks)
+    colours = {task: {c.get_label(): c.lines[0].get_color() for c in ax.containers} for task, ax in drawn.items()}
+    assert set(colours["hopper_medium"]) == {"Diffuser", "TDP fixed n"} and set(colours["hopper_medium_replay"]) == {"TDP fixed n"}
+    assert colours["hopper_medium_replay"]["TDP fixed n"] == colours["hopper_medium"]["TDP fixed n"]
+    assert colours["hopper_medium"]["Diffuser"] != colours["hopper_medium"]["TDP fixed n"]
+    plt.close("all")

@@ -55,16 +55,16 @@ tables:
             pointmaze_umaze, pointmaze_medium]
     methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
-    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
     intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover
                                   # 20 steps, DD's inverse dynamics 19), so its Diffuser and DD would repeat a last action
   table2:                     # candidate selection: all M / the best one / the top m of M carried into refinement
-    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
   fig5:                       # value vs state criterion over the calibrated thresholds, and TDP never replanning
-    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
   table4:                     # the step-count sweeps of WS, TWS (warm-start level) and DDIM (stride) vs Diffuser;
                               # each runs cheapest first and stops at its first point keeping `keep` of Diffuser's score
-    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
     warm_start_levels: [2, 5, 10, 15]
     ddim_strides: [2, 4, 5, 10]
     keep: 0.95                # the fraction of Diffuser's score a method must keep

@@ -209,11 +209,11 @@ def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
             lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {auto} |")
 
     def draw(ax, task):
-        for method, label in (("diffuser", "Diffuser"), ("dd", "DD"), ("tdp_fixed", "TDP fixed n")):
+        for method, label, color in (("diffuser", "Diffuser", "C0"), ("dd", "DD", "C1"), ("tdp_fixed", "TDP fixed n", "C2")):
             points = [(n, pooled[(task, fig3_name(method, n))]) for n in ns if (task, fig3_name(method, n)) in pooled]
-            if points:
+            if points:  # one colour per method in every panel, whichever methods a panel has
                 ax.errorbar([n for n, _ in points], [p.mean_se()[0] for _, p in points],
-                            yerr=[p.mean_se()[1] for _, p in points], marker="o", capsize=3, label=label)
+                            yerr=[p.mean_se()[1] for _, p in points], marker="o", capsize=3, label=label, color=color)
         if (task, "tdp") in pooled:
             ax.axhline(pooled[(task, "tdp")].mean_se()[0], linestyle="--", color="k", label="TDP automatic")
 
@@ -275,10 +275,10 @@ def render_fig5(protocol: dict, tasks: list[str] | None = None) -> str:
                     yerr=[p.mean_se()[1] for p in points], capsize=3, **style)
 
     def draw(ax, task):
-        for criterion in ("value", "state"):
+        for criterion, color in (("value", "C0"), ("state", "C1")):
             points = [(pooled[(task, name(criterion, q))]) for q in qs if (task, name(criterion, q)) in pooled]
             if points:
-                plot(ax, points, marker="o", label=f"{criterion} criterion")
+                plot(ax, points, marker="o", label=f"{criterion} criterion", color=color)
         never = pooled.get((task, NO_REPLAN))
         if never:
             plot(ax, [never], marker="s", color="black", linestyle="none", label="never replans")

@@ -173,7 +173,8 @@ OPTIMIZER_KEYS = ("lr", "weight_decay")
 
 def make_optimizer(cfg: DictConfig, models: nn.Module) -> torch.optim.Optimizer:
     """AdamW over all parameters at once (``foreach``: the same updates to the bit as the per-tensor
-    loop, which is PyTorch's CPU default, 1.8x faster on the cpu profile's 238 tensors)."""
+    loop, PyTorch's CPU default; its step 1.8x faster on the cpu profile's 238 tensors). A resumed
+    optimizer keeps the implementation its checkpoint recorded (the same updates either way)."""
     return torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay, foreach=True)
 
 

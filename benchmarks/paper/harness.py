@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from torchrl_tdp.runs import write_json_atomic
+from torchrl_tdp.evaluation import CRITERION_QUANTILES, standard_error
+from torchrl_tdp.runs import RunLock, write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -40,8 +41,6 @@ TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature", "model_si
 
 def load_protocol(path: Path = HERE / "protocol.yaml") -> dict[str, Any]:
     protocol = yaml.safe_load(path.read_text())
-    from torchrl_tdp.evaluation import CRITERION_QUANTILES
-
     wanted = set(protocol["calibration"]["quantiles"]) | {protocol["calibration"]["main_quantile"]}
     if not wanted <= set(CRITERION_QUANTILES):
         raise ValueError(f"protocol calibration quantiles {sorted(wanted)} must be among those evaluations report: "
@@ -396,8 +395,6 @@ class Runner:
         return self._planner(cell)
 
     def _baseline(self, cell: Cell) -> tuple[dict, list[str]]:
-        from torchrl_tdp.runs import RunLock
-
         run_dir = RUNS / "baselines" / f"{cell.task}-{cell.name}-s{cell.seed}"
         if RunLock.holder(run_dir) is not None:
             raise _Busy(f"baseline {run_dir.name}")
@@ -424,7 +421,6 @@ class Runner:
         models without retraining them; one the zoo holds at fewer steps is trained on from the zoo's
         weights (``train.init_from``, a fresh optimizer); otherwise it is trained."""
         from torchrl_tdp.checkpoint import load_checkpoint
-        from torchrl_tdp.runs import RunLock
 
         run_dir, steps = self.model_dir(cell), cell.steps
         if RunLock.holder(run_dir) is not None:
@@ -496,7 +492,6 @@ def dataset_result(task: str) -> dict:
     from omegaconf import OmegaConf
 
     from torchrl_tdp.data import load_offline_data
-    from torchrl_tdp.evaluation import standard_error
 
     spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
     data = load_offline_data(spec)
@@ -506,7 +501,7 @@ def dataset_result(task: str) -> dict:
               "fingerprint": data.fingerprint()}
     if data.ref_min_score is not None:
         scores = data.normalized_score(returns)
-        result.update(score_mean=float(scores.mean()), score_se=standard_error(np.asarray(scores)))
+        result.update(score_mean=float(scores.mean()), score_se=standard_error(scores))
     return result
 
 
@@ -546,8 +541,6 @@ class Pooled:
                                  f"fingerprints {sorted(map(str, fingerprints))}")
             r = self.results[0]
             return r.get("score_mean", r["return_mean"]), r.get("score_se", r["return_se"]), r["episodes"]
-        from torchrl_tdp.evaluation import standard_error
-
         s = self.scores()
         return float(s.mean()), standard_error(s), int(s.size)
 
@@ -571,8 +564,6 @@ def paired(a: Pooled, b: Pooled) -> tuple[float, float] | None:
         diffs.append(sa - sb)
     if not diffs:
         return None
-    from torchrl_tdp.evaluation import standard_error
-
     d = np.concatenate(diffs)
     return float(d.mean()), standard_error(d)
 

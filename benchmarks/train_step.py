@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim))
     optimizers = {name: torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay,
                                           **kwargs) for name, kwargs in IMPLEMENTATIONS.items()}
-    optimizer_ms = {name: [] for name in optimizers}
+    optimizer_ms: dict[str, list[float]] = {}
 
     def step(name: str) -> None:
         total, _ = loss_sum(dataset.sample())
@@ -55,11 +55,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
         start = time.perf_counter()
         optimizers[name].step()
-        optimizer_ms[name].append(1000 * (time.perf_counter() - start))
+        optimizer_ms.setdefault(name, []).append(1000 * (time.perf_counter() - start))
 
-    for name in optimizers:  # warm-up, and every optimizer has its state
+    for name in optimizers:  # warm-up, and every optimizer has its state; not timed
         for _ in range(3):
             step(name)
+    optimizer_ms.clear()
     rates = {name: [] for name in optimizers}
     for _ in range(args.rounds):
         for name in optimizers:

@@ -2,10 +2,10 @@
 
     python benchmarks/train_step.py --task hopper_medium --profile cpu --rounds 6 --steps 30
 
-The recipe's training step (a segment batch, the summed losses, backward, per-model gradient
-clipping, the optimizer step) on one model, alternating PyTorch's per-tensor AdamW (its CPU
-default), ``foreach=True`` (the recipe's, ``make_optimizer``) and ``fused=True`` round by round,
-so that every implementation sees the same machine load. Prints the median steps/s of each,
+The recipe's training step (``compute_gradients`` on a segment batch, then the optimizer step) on
+one model, alternating PyTorch's per-tensor AdamW (its CPU default), ``foreach=True`` (the
+recipe's, ``make_optimizer``) and ``fused=True`` round by round, so that every implementation sees
+the same machine load. Prints the median steps/s of each,
 its ratio to the per-tensor loop, and the optimizer step alone in ms. Needs the task's dataset.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
-from utils import LossSum, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
+from utils import LossSum, compute_gradients, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
 
 from torchrl_tdp.factory import make_models  # noqa: E402
 
@@ -48,11 +48,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     optimizer_ms: dict[str, list[float]] = {}
 
     def step(name: str) -> None:
-        total, _ = loss_sum(dataset.sample())
-        optimizers[name].zero_grad(set_to_none=True)
-        total.backward()
-        for module in models.values():
-            torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
+        compute_gradients(loss_sum, models, dataset.sample(), cfg.train.grad_clip)
         start = time.perf_counter()
         optimizers[name].step()
         optimizer_ms.setdefault(name, []).append(1000 * (time.perf_counter() - start))

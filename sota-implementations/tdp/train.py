@@ -36,6 +36,7 @@ from utils import (  # noqa: E402
     RunLock,
     apply_optimizer_settings,
     close_logger,
+    compute_gradients,
     init_distributed,
     make_dataset,
     make_ema,
@@ -183,14 +184,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not main_rank)
     window_start, window_steps = time.perf_counter(), 0
     while step < cfg.train.steps:
-        batch = dataset.sample().to(device)
-        total, outputs = loss_sum(batch)
-        metrics = {key: float(value.detach()) for key, value in outputs.items()}
-        optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        for name, module in models.items():
-            norm = torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.train.grad_clip)
-            metrics[f"grad_norm_{name}"] = float(norm)
+        metrics = compute_gradients(loss_sum, models, dataset.sample().to(device), cfg.train.grad_clip)
         bad = [k for k, v in metrics.items() if (k.startswith("loss_") or k.startswith("grad_norm_")) and not math.isfinite(v)]
         if bad:
             last = load_checkpoint(ckpt_path)["step"] if ckpt_path.exists() else None

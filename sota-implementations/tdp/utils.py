@@ -80,6 +80,18 @@ class LossSum(nn.Module):
         return total, outputs
 
 
+def compute_gradients(loss_sum: nn.Module, models: nn.ModuleDict, batch, grad_clip: float) -> dict[str, float]:
+    """The training step up to the optimizer's: ``loss_sum(batch)``, backward, each model's gradients
+    clipped to norm ``grad_clip``; returns every logged value and ``grad_norm_<model>`` (before clipping)."""
+    total, outputs = loss_sum(batch)
+    metrics = {key: float(value.detach()) for key, value in outputs.items()}
+    models.zero_grad(set_to_none=True)
+    total.backward()
+    for name, module in models.items():
+        metrics[f"grad_norm_{name}"] = float(torch.nn.utils.clip_grad_norm_(module.parameters(), grad_clip))
+    return metrics
+
+
 CONFIG_RULES = {
     "profile.horizon": integer(1), "profile.num_steps": integer(1), "profile.kappa": integer(1),
     "profile.dim": integer(1), "profile.num_candidates": integer(1), "profile.top_m": integer(1),

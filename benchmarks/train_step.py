@@ -5,8 +5,8 @@
 The recipe's training step (``compute_gradients`` on a segment batch, then the optimizer step) on
 one model, alternating PyTorch's per-tensor AdamW (its CPU default), ``foreach=True`` (the
 recipe's, ``make_optimizer``) and ``fused=True`` round by round, so that every implementation sees
-the same machine load. Prints the median steps/s of each,
-its ratio to the per-tensor loop, and the optimizer step alone in ms. Needs the task's dataset.
+the same machine load. Prints the median steps/s of each, its ratio to the per-tensor loop, and
+the optimizer step alone in ms. Needs the task's dataset.
 """
 from __future__ import annotations
 

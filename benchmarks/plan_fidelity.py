@@ -1,35 +1,56 @@
-"""How well a plan's next state predicts the state the env reaches, per replanning interval.
+"""How well a plan's next state predicts the state the env reaches, per replanning setting.
 
     python benchmarks/plan_fidelity.py --checkpoint zoo/hopper_medium-cpu_dd-s0.pt --planner dd --intervals 1 4
+    python benchmarks/plan_fidelity.py --checkpoint zoo/hopper_medium-cpu_inv-s1.pt --planner tdp \
+        --set planners.tdp.threshold=5.2 --max-steps 1000
 
 An inverse-dynamics planner acts ``I(s_t, s_plan_{t+1})``; a Diffuser plan carries its own
 actions. Either way, a plan whose next state is no closer to the reached state than the current
 state is (the "no change" guess) does not model the dynamics one step ahead. For each interval
-``n``: episodes of the checkpoint's evaluation env (one env, seeds ``seed + i``), and over their
-steps the RMS error of the plan's next state and of the current state against the reached next
-state, in the planner's normalized units (per observation dimension and over all), and their
-ratio (below 1: the plan predicts the step better than no change). Prints a markdown table and
-writes JSON (``--out``).
+``n`` (Diffuser / DD: ``replan_interval=n``; TDP: ``replan=interval, interval=n``), or once with
+the planner's own replanning when no ``--intervals`` are given: episodes of the checkpoint's
+evaluation env (one env, seeds ``seed + i``), and over their steps the RMS error of the plan's
+next state and of the current state against the reached next state, in the planner's
+normalized units (per observation dimension and over all), their ratio (below 1: the plan
+predicts the step better than no change), the same split into steps that acted on a fresh plan
+(replanned) and on a carried one (refined or followed), and each episode's return. Prints a
+markdown table and writes JSON (``--out``).
 """
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import torch
 
+from torchrl_tdp.checkpoint import load_checkpoint
+from torchrl_tdp.cli import planner_overrides
 from torchrl_tdp.envs.builders import close_env, env_from_spec, make_env
 from torchrl_tdp.loading import load_planner
 
 
-def fidelity(checkpoint: str, planner_name: str, interval: int, episodes: int, seed: int, max_steps: int) -> dict:
+def _rms(sum_sq: float, count: int) -> float:
+    return (sum_sq / count) ** 0.5 if count else float("nan")
+
+
+def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes: int, seed: int, max_steps: int,
+             overrides: dict[str, Any] | None = None) -> dict:
     """RMS errors ``[obs_dim]`` of the plan's next state and of the current state against the
-    reached next state (normalized units), over every step of ``episodes`` episodes."""
-    plan_sq, still_sq, steps, lengths = 0.0, 0.0, 0, []
+    reached next state (normalized units), over every step of ``episodes`` episodes, with the
+    overall RMS split by whether the step's plan was fresh; ``interval=None`` keeps the planner's
+    own replanning. The plan is the one the step's action came from (the planner's outgoing
+    state): its first state is the observation, so ``first_state_rms_all`` is 0."""
+    settings = dict(overrides or {})
+    if interval is not None:
+        kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
+        settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
+    plan_sq, still_sq, first_sq, steps, lengths, returns = 0.0, 0.0, 0.0, 0, [], []
+    split = {True: [0.0, 0.0, 0], False: [0.0, 0.0, 0]}  # fresh plan?: [plan sq, no-change sq, steps]
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
-        planner = load_planner(checkpoint, planner_name, replan_interval=interval)
+        planner = load_planner(checkpoint, planner_name, **settings)
         env_id, kwargs = env_from_spec(planner.eval_env_spec)
         env = make_env(env_id, kwargs, primer_from=planner, observation_keys=planner.observation_keys)
         env.set_seed(seed + episode)
@@ -37,23 +58,38 @@ def fidelity(checkpoint: str, planner_name: str, interval: int, episodes: int, s
             td = env.rollout(max_steps, policy=planner, break_when_any_done=True)
         norm = planner.obs_normalizer.normalize
         obs, reached = norm(td["observation"]), norm(td["next", "observation"])
-        planned = td["planner", "plans"][:, 0, 1, : planner.obs_dim]
-        plan_sq = plan_sq + ((planned - reached) ** 2).sum(0)
-        still_sq = still_sq + ((obs - reached) ** 2).sum(0)
+        acted_on = td["next", "planner", "plans"][:, 0, :2, : planner.obs_dim]  # the plan each step's action came from
+        planned = acted_on[:, 1]
+        first_sq = first_sq + float(((acted_on[:, 0] - obs) ** 2).sum())
+        step_plan_sq, step_still_sq = (planned - reached) ** 2, (obs - reached) ** 2
+        plan_sq = plan_sq + step_plan_sq.sum(0)
+        still_sq = still_sq + step_still_sq.sum(0)
+        fresh = td["planner", "replanned"].reshape(-1).bool()
+        for key, mask in ((True, fresh), (False, ~fresh)):
+            split[key][0] += float(step_plan_sq[mask].sum())
+            split[key][1] += float(step_still_sq[mask].sum())
+            split[key][2] += int(mask.sum())
         steps += obs.shape[0]
         lengths.append(obs.shape[0])
+        returns.append(float(td["next", "reward"].sum()))
         close_env(env)
     plan_rms, still_rms = (plan_sq / steps).sqrt(), (still_sq / steps).sqrt()
-    return {"interval": interval, "episodes": episodes, "episode_lengths": lengths, "steps": steps,
-            "plan_rms": plan_rms.tolist(), "no_change_rms": still_rms.tolist(),
-            "plan_rms_all": float(plan_rms.pow(2).mean().sqrt()), "no_change_rms_all": float(still_rms.pow(2).mean().sqrt())}
+    dim = plan_rms.numel()
+    by_plan = {name: {"steps": n, "plan_rms_all": _rms(p, n * dim), "no_change_rms_all": _rms(s, n * dim)}
+               for name, (p, s, n) in (("fresh", split[True]), ("carried", split[False]))}
+    return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
+            "returns": returns, "steps": steps, "plan_rms": plan_rms.tolist(), "no_change_rms": still_rms.tolist(),
+            "plan_rms_all": _rms(float(plan_sq.sum()), steps * dim), "no_change_rms_all": _rms(float(still_sq.sum()), steps * dim),
+            "first_state_rms_all": _rms(first_sq, steps * dim), **by_plan}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--planner", default="dd", help="a planner the checkpoint configures (dd, diffuser, tdp, ...)")
-    parser.add_argument("--intervals", nargs="+", type=int, default=[1, 4])
+    parser.add_argument("--intervals", nargs="*", type=int, default=[],
+                        help="replanning intervals (none: the planner's own replanning)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="planners.P.KEY=VALUE", help="planner settings")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, default=400)
@@ -63,13 +99,18 @@ def main() -> None:
     if args.episodes < 1 or args.max_steps < 2 or any(n < 1 for n in args.intervals):
         parser.error("need --episodes >= 1, --max-steps >= 2 and intervals >= 1")
     torch.set_num_threads(args.threads)
-    rows = [fidelity(args.checkpoint, args.planner, n, args.episodes, args.seed, args.max_steps) for n in args.intervals]
-    print(f"{args.planner} on {args.checkpoint} (normalized units; ratio < 1: the plan predicts the next state "
-          "better than no change)\n\n| interval | steps | episode lengths | plan RMS | no-change RMS | ratio |\n"
-          "|---|---|---|---|---|---|")
+    overrides = planner_overrides(args.set, args.planner)
+    rows = [fidelity(args.checkpoint, args.planner, n, args.episodes, args.seed, args.max_steps, overrides)
+            for n in (args.intervals or [None])]
+    print(f"{args.planner} on {args.checkpoint} {overrides or ''} (normalized units; ratio < 1: the plan predicts the "
+          "next state better than no change)\n\n| interval | steps | episode lengths | returns | plan RMS | no-change RMS "
+          "| ratio | fresh plans: steps, ratio | carried plans: steps, ratio |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['interval']} | {r['steps']} | {r['episode_lengths']} | {r['plan_rms_all']:.3f} | "
-              f"{r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} |")
+        fresh, carried = r["fresh"], r["carried"]
+        print(f"| {r['interval'] or 'own'} | {r['steps']} | {r['episode_lengths']} | {[round(x) for x in r['returns']]} "
+              f"| {r['plan_rms_all']:.3f} | {r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} "
+              f"| {fresh['steps']}, {fresh['plan_rms_all'] / fresh['no_change_rms_all']:.2f} "
+              f"| {carried['steps']}, {carried['plan_rms_all'] / carried['no_change_rms_all']:.2f} |")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "planner": args.planner, "rows": rows}, indent=1))

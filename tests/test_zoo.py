@@ -39,5 +39,8 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     entry = read_manifest(ZOO)["models"]["hopper_medium-cpu_dd-s0"]
     row = fidelity(str(ZOO / entry["file"]), "dd", interval=2, episodes=1, seed=0, max_steps=4)
     assert row["steps"] == sum(row["episode_lengths"]) <= 4
+    assert row["first_state_rms_all"] < 1e-5  # the plan acted on, not the one carried into the step
+    assert row["fresh"]["steps"] == 2 and row["carried"]["steps"] == row["steps"] - 2  # replans at steps 0 and 2
+    assert row["plan_rms_all"] < row["no_change_rms_all"]  # a trained model predicts a step better than no change
     assert len(row["plan_rms"]) == len(row["no_change_rms"]) == 11  # Hopper's observation
     assert 0 < row["plan_rms_all"] < float("inf") and 0 < row["no_change_rms_all"] < float("inf")

@@ -46,10 +46,12 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
     if interval is not None:
         kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
         settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
-    plan_sq, still_sq, first_sq, steps, lengths, returns = 0.0, 0.0, 0.0, 0, [], []
-    split = {True: [0.0, 0.0, 0], False: [0.0, 0.0, 0]}  # fresh plan?: [plan sq, no-change sq, steps]
+    # per group of steps (acted on a fresh plan or a carried one): squared errors [obs_dim] of the plan and of no change
+    sums = {group: [0.0, 0.0, 0] for group in ("fresh", "carried")}
+    first_sq, lengths, returns = 0.0, [], []
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
+        # built after the seed: building the networks draws from the RNG, and the recorded rollouts depend on it
         planner = load_planner(checkpoint, planner_name, **settings)
         env_id, kwargs = env_from_spec(planner.eval_env_spec)
         env = make_env(env_id, kwargs, primer_from=planner, observation_keys=planner.observation_keys)
@@ -59,27 +61,25 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
         norm = planner.obs_normalizer.normalize
         obs, reached = norm(td["observation"]), norm(td["next", "observation"])
         acted_on = td["next", "planner", "plans"][:, 0, :2, : planner.obs_dim]  # the plan each step's action came from
-        planned = acted_on[:, 1]
-        first_sq = first_sq + float(((acted_on[:, 0] - obs) ** 2).sum())
-        step_plan_sq, step_still_sq = (planned - reached) ** 2, (obs - reached) ** 2
-        plan_sq = plan_sq + step_plan_sq.sum(0)
-        still_sq = still_sq + step_still_sq.sum(0)
+        first_sq += float(((acted_on[:, 0] - obs) ** 2).sum())
+        step_plan_sq, step_still_sq = (acted_on[:, 1] - reached) ** 2, (obs - reached) ** 2
         fresh = td["planner", "replanned"].reshape(-1).bool()
-        for key, mask in ((True, fresh), (False, ~fresh)):
-            split[key][0] += float(step_plan_sq[mask].sum())
-            split[key][1] += float(step_still_sq[mask].sum())
-            split[key][2] += int(mask.sum())
-        steps += obs.shape[0]
+        for group, mask in (("fresh", fresh), ("carried", ~fresh)):
+            sums[group][0] += step_plan_sq[mask].sum(0)
+            sums[group][1] += step_still_sq[mask].sum(0)
+            sums[group][2] += int(mask.sum())
         lengths.append(obs.shape[0])
         returns.append(float(td["next", "reward"].sum()))
         close_env(env)
-    plan_rms, still_rms = (plan_sq / steps).sqrt(), (still_sq / steps).sqrt()
-    dim = plan_rms.numel()
-    by_plan = {name: {"steps": n, "plan_rms_all": _rms(p, n * dim), "no_change_rms_all": _rms(s, n * dim)}
-               for name, (p, s, n) in (("fresh", split[True]), ("carried", split[False]))}
+    plan_sq, still_sq = sums["fresh"][0] + sums["carried"][0], sums["fresh"][1] + sums["carried"][1]
+    steps, dim = sum(lengths), planner.obs_dim
+    by_plan = {group: {"steps": n, "plan_rms_all": _rms(float(p.sum()), n * dim),
+                       "no_change_rms_all": _rms(float(q.sum()), n * dim)} for group, (p, q, n) in sums.items()}
     return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
-            "returns": returns, "steps": steps, "plan_rms": plan_rms.tolist(), "no_change_rms": still_rms.tolist(),
-            "plan_rms_all": _rms(float(plan_sq.sum()), steps * dim), "no_change_rms_all": _rms(float(still_sq.sum()), steps * dim),
+            "returns": returns, "steps": steps, "plan_rms": (plan_sq / steps).sqrt().tolist(),
+            "no_change_rms": (still_sq / steps).sqrt().tolist(),
+            "plan_rms_all": _rms(float(plan_sq.sum()), steps * dim),
+            "no_change_rms_all": _rms(float(still_sq.sum()), steps * dim),
             "first_state_rms_all": _rms(first_sq, steps * dim), **by_plan}
 
 

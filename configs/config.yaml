@@ -51,6 +51,7 @@ planners:
     triangular: full     # full: full-length plans, pending positions at pure noise | growing: the paper's
     num_candidates: ${profile.num_candidates}
     top_m: ${profile.top_m}
+    refine_depth: 0      # >0 (not in the paper): re-noise the carried plan this many levels before refining
     replan: value
     threshold: ${task.replan_threshold}
     interval: 10
@@ -62,6 +63,7 @@ planners:
     triangular: ${planners.tdp.triangular}
     num_candidates: ${profile.num_candidates}
     top_m: ${profile.top_m}
+    refine_depth: ${planners.tdp.refine_depth}
     replan: ${planners.tdp.replan}
     threshold: ${planners.tdp.threshold}
     interval: ${planners.tdp.interval}
@@ -73,6 +75,7 @@ planners:
     triangular: ${planners.tdp.triangular}
     num_candidates: 1
     top_m: 1
+    refine_depth: ${planners.tdp.refine_depth}
     replan: ${planners.tdp.replan}
     threshold: ${planners.tdp.threshold}
     interval: ${planners.tdp.interval}

@@ -36,6 +36,23 @@ def test_q_sample_extremes():
     assert abs(float(xk.mean())) < 0.05 and abs(float(xk.std()) - 1) < 0.05
 
 
+def test_renoise_takes_a_sample_to_the_higher_levels_marginal():
+    sched = DiffusionSchedule(20)
+    torch.manual_seed(0)
+    n = 20000
+    x0 = torch.tensor([2.0, -1.0, 0.5]).view(1, 3, 1).expand(n, 3, 1)
+    levels, new_levels = torch.tensor([0, 2, 4]).expand(n, 3), torch.tensor([4, 6, 4]).expand(n, 3)
+    x = sched.q_sample(x0, levels, torch.randn(n, 3, 1))
+    y = sched.renoise(x, levels, new_levels, torch.randn(n, 3, 1))
+    abar = sched.alphas_cumprod[new_levels[0]]
+    assert torch.allclose(y.mean(0).squeeze(-1), abar.sqrt() * x0[0, :, 0], atol=0.02)
+    assert torch.allclose(y.std(0).squeeze(-1), (1 - abar).sqrt(), atol=0.02)
+    # a position already at its new level is left as it is
+    assert torch.equal(y[:, 2], x[:, 2])
+    with pytest.raises(ValueError, match="only adds noise"):
+        sched.renoise(x, new_levels, levels, torch.randn(n, 3, 1))
+
+
 def test_posterior_matches_closed_form():
     sched = DiffusionSchedule(10)
     betas, abar = sched.betas.double(), sched.alphas_cumprod.double()
@@ -135,6 +152,23 @@ def test_refinement_shifts_appends_and_lowers_by_kappa():
     assert inv.steps[0][0].tolist() == [0, 4, 4, 8]
     assert inv.steps[-1][1].tolist() == [0, 0, 4, 4]
     assert len(inv.steps) == 4
+    assert stage.renoise_from is None and inv.renoise_from is None
+
+
+def test_deeper_refinement_renoises_then_walks_trained_layouts():
+    deep = refinement_schedule(4, 2, 8, depth=3)
+    assert deep.renoise_from.tolist() == [2, 4, 6, 8]
+    assert deep.steps[0][0].tolist() == [5, 7, 8, 8]
+    assert deep.steps[-1][1].tolist() == [0, 2, 4, 6]
+    assert len(deep.steps) == 2 + 3
+    for horizon, num_steps, kappa, ppl in [(20, 20, 1, 1), (20, 20, 2, 2), (8, 8, 2, 2), (6, 12, 2, 1)]:
+        trained = LevelSampler(horizon, num_steps, kappa, "temporal", positions_per_level=ppl)
+        for depth in range(num_steps - kappa + 1):
+            stage = refinement_schedule(horizon, kappa, num_steps, ppl, depth=depth)
+            assert len(stage.steps) == kappa + depth
+            assert all(trained.contains(levels) for levels, _ in stage.steps), (horizon, ppl, depth)
+    with pytest.raises(ValueError, match="depth"):
+        refinement_schedule(4, 2, 8, depth=7)
 
 
 def test_denoising_path_strides_and_arrives_together():

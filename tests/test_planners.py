@@ -186,6 +186,13 @@ def test_call_counts_over_layout_grid(horizon, num_steps, kappa, ppl, triangular
     assert all(shape[1] == horizon for _, _, shapes in steps[1:3] for shape in shapes)
 
 
+@pytest.mark.parametrize("ppl", [1, 2])
+def test_deeper_refinement_costs_kappa_plus_depth(ppl):
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8) if ppl == 2 else None
+    planner = make_tdp(num_steps=K, kappa=ppl, inverse_dynamics=inv, replan="never", refine_depth=3)
+    assert [calls for _, calls, _ in _decide(planner, 3)] == [K, ppl + 3, ppl + 3]
+
+
 def _planners_and_layouts():
     inv = lambda: InverseDynamics(OBS, ACT, hidden_dim=8)  # noqa: E731
     return [
@@ -196,6 +203,9 @@ def _planners_and_layouts():
         ("tdp_inv_growing", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, replan="interval", interval=3,
                                              triangular="growing"), {"ppl": 2, "kappa": 2, "crop_prob": 0.25}),
         ("tdp_value_criterion", lambda: make_tdp(threshold=float("-inf")), {}),
+        ("tdp_deeper_refinement", lambda: make_tdp(replan="never", refine_depth=3), {}),
+        ("tdp_inv_deeper_refinement", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, replan="never", refine_depth=3),
+         {"ppl": 2, "kappa": 2}),
         ("diffuser", make_diffuser, {}),
         ("diffuser_unguided", lambda: make_diffuser(guide=None), {}),
         ("ddim", lambda: make_diffuser(stride=3, sampler="ddim"), {}),

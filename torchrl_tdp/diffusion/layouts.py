@@ -69,10 +69,15 @@ def denoising_path(
 
 @dataclass
 class Stage:
-    """Append ``append`` pure-noise positions (level K), then walk ``steps``."""
+    """Append ``append`` pure-noise positions (level K), then walk ``steps``.
+
+    With ``renoise_from`` (the levels ``[T]`` the plan sits at after the append), the plan is
+    first noised forward from those levels to the path's first levels (``steps[0][0]``).
+    """
 
     append: int
     steps: list[tuple[torch.Tensor, torch.Tensor]]
+    renoise_from: torch.Tensor | None = None
 
 
 def plan_levels(horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1) -> torch.Tensor:
@@ -159,18 +164,28 @@ def triangular_schedule(
 
 
 def refinement_schedule(
-    horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1
+    horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1, depth: int = 0
 ) -> Stage:
-    """One refinement in ``kappa`` calls: the plan (already shifted by one position) gets a
-    pure-noise position appended and walks from the shifted levels back to :func:`plan_levels`.
+    """One refinement in ``kappa + depth`` calls: the plan (already shifted by one position) gets
+    a pure-noise position appended and walks from the shifted levels back to :func:`plan_levels`.
 
     For TDP_Inv the shifted plan ``[0, k, k, 2k, 2k, ..., K]`` is the other pair phase; only the
     odd positions move, so the intermediate layouts are ``[0, k - t, k, 2k - t, ...]``.
+    ``depth > 0`` (not in the paper) first re-noises every position ``depth`` levels higher
+    (capped at ``K``), so that the near future, almost clean in the carried plan, can still
+    follow the observed state; every layout on the way is the temporal layout of start level
+    ``depth`` and below, so a model trained for TDP runs it unchanged.
     """
     check_temporal_layout(horizon, kappa, num_steps, positions_per_level)
+    if not 0 <= depth <= num_steps - kappa:
+        raise ValueError(
+            f"refinement depth must be in [0, K - kappa = {num_steps - kappa}] (deeper re-noises the whole plan "
+            f"to pure noise), got {depth}"
+        )
     final = plan_levels(horizon, kappa, num_steps, positions_per_level)
-    start = torch.cat([final[1:], torch.tensor([num_steps])])
-    return Stage(1, denoising_path(start, final))
+    shifted = torch.cat([final[1:], torch.tensor([num_steps])])
+    start = (shifted + depth).clamp(max=num_steps)
+    return Stage(1, denoising_path(start, final), renoise_from=shifted if depth else None)
 
 
 def full_schedule(horizon: int, num_steps: int, start_level: int | None = None, stride: int = 1) -> Stage:

@@ -57,6 +57,16 @@ class DiffusionSchedule(nn.Module):
         abar = self._gather(self.alphas_cumprod, levels, validate)
         return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
 
+    def renoise(
+        self, x: torch.Tensor, levels: torch.Tensor, new_levels: torch.Tensor, noise: torch.Tensor, validate: bool = True
+    ) -> torch.Tensor:
+        """Forward noising from ``levels`` to ``new_levels >= levels`` per position:
+        ``x_l' = sqrt(abar_l' / abar_l) x_l + sqrt(1 - abar_l' / abar_l) noise``."""
+        if validate and bool((new_levels < levels).any()):
+            raise ValueError("new_levels must not be below levels: renoising only adds noise")
+        ratio = self._gather(self.alphas_cumprod, new_levels, validate) / self._gather(self.alphas_cumprod, levels, validate)
+        return ratio.sqrt() * x + (1 - ratio).clamp(min=0).sqrt() * noise
+
     def predict_x0(self, x: torch.Tensor, levels: torch.Tensor, eps: torch.Tensor, validate: bool = True) -> torch.Tensor:
         """Invert ``q_sample`` given a noise estimate; positions at level 0 are returned as is."""
         abar = self._gather(self.alphas_cumprod, levels, validate)

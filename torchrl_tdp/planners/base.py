@@ -326,6 +326,11 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         for stage in stages:
             if stage.append:
                 x = torch.cat([x, self._noise(x.shape[0], stage.append, self.transition_dim, like=state)], dim=1)
+            if stage.renoise_from is not None:
+                x = self.schedule.renoise(
+                    x, stage.renoise_from.to(x.device), stage.steps[0][0].to(x.device), self._noise(*x.shape, like=x),
+                    validate=False,
+                )
             x = condition(x)
             for levels, next_levels in stage.steps:
                 x, values = reverse_step(

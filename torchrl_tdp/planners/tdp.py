@@ -36,6 +36,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
       current state at its noise level against the observed one;
     - ``"interval"``: every ``interval`` decisions;  ``"never"``: only at episode start.
 
+    ``refine_depth`` (not in the paper; 0 is the paper's refinement) re-noises the carried plan
+    that many levels higher before each refinement, which then costs ``kappa + refine_depth``
+    calls: the near future, almost clean in the carried plan, gets room to follow the observation.
+
     ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
     only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
     ``("planner", "criterion")``, the replanning criterion's value (NaN where none was computed),
@@ -57,6 +61,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         reward_scale: float = 1.0,
         reward_key: NestedKey = "previous_reward",
         positions_per_level: int | None = None,
+        refine_depth: int = 0,
         **kwargs,
     ):
         if replan not in REPLAN_CRITERIA:
@@ -85,7 +90,8 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         self.triangular_mode = triangular
         args = (self.horizon, kappa, self.num_steps, self.positions_per_level)
         self.triangular = triangular_schedule(*args, mode=triangular)
-        self.refinement = refinement_schedule(*args)
+        self.refine_depth = refine_depth
+        self.refinement = refinement_schedule(*args, depth=refine_depth)
         self.register_buffer("final_levels", plan_levels(*args), persistent=False)
         self._state_level = max(int(self.final_levels[1]), 1) if self.horizon > 1 else 1
 

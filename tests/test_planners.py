@@ -193,6 +193,20 @@ def test_deeper_refinement_costs_kappa_plus_depth(ppl):
     assert [calls for _, calls, _ in _decide(planner, 3)] == [K, ppl + 3, ppl + 3]
 
 
+def test_deeper_refinement_renoises_the_carried_plan_once_per_refinement():
+    planner = make_tdp(replan="never", refine_depth=3)
+    seen, renoise = [], planner.schedule.renoise
+
+    def recording(x, levels, new_levels, noise, validate=True):
+        seen.append((levels.tolist(), new_levels.tolist()))
+        return renoise(x, levels, new_levels, noise, validate)
+
+    planner.schedule.renoise = recording
+    _decide(planner, 3)
+    # the shifted plan's levels [1, ..., 7, K] raised by 3 and capped at K, before each of the two refinements
+    assert seen == [(list(range(1, H)) + [K], [4, 5, 6, 7, 8, 8, 8, 8])] * 2
+
+
 def _planners_and_layouts():
     inv = lambda: InverseDynamics(OBS, ACT, hidden_dim=8)  # noqa: E731
     return [

@@ -189,16 +189,15 @@ def refinement_schedule(
 
 
 def full_schedule(horizon: int, num_steps: int, start_level: int | None = None, stride: int = 1) -> Stage:
-    """Uniform-level denoising of a whole plan from ``start_level`` (default K) to 0.
+    """Uniform-level denoising of a whole plan from ``start_level`` to 0.
 
-    ``start_level=K, stride=1`` is Diffuser; ``stride>1`` is DDIM-style striding; a lower
-    ``start_level`` is warm-start from a re-noised previous plan.
+    Without ``start_level`` the plan starts as pure noise at K (``stride=1``: Diffuser;
+    ``stride>1``: DDIM-style striding). With it, the stage is a warm start: a clean previous plan
+    is re-noised from level 0 to ``start_level`` (``renoise_from``) and denoised from there.
     """
-    start_level = num_steps if start_level is None else start_level
-    return Stage(
-        0,
-        denoising_path(uniform_levels(start_level, horizon), uniform_levels(0, horizon), stride),
-    )
+    clean = uniform_levels(0, horizon)
+    start = uniform_levels(num_steps if start_level is None else start_level, horizon)
+    return Stage(0, denoising_path(start, clean, stride), renoise_from=None if start_level is None else clean)
 
 
 LAYOUTS = ("temporal", "uniform", "mixed")

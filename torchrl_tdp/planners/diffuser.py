@@ -72,10 +72,8 @@ class DiffuserPlanner(DiffusionPlannerBase):
         n, m = obs.shape[0], self.num_candidates
         if start is None:
             x, stage = self._noise(n * m, self.horizon, self.transition_dim, like=obs), self.scratch
-        else:
-            x0 = start.repeat_interleave(m, dim=0)
-            levels = torch.full(x0.shape[:-1], self.warm_start_level, dtype=torch.long, device=x0.device)
-            x, stage = self.schedule.q_sample(x0, levels, self._noise(*x0.shape, like=x0), validate=False), self.warm
+        else:  # the warm stage re-noises the clean previous plan to warm_start_level
+            x, stage = start.repeat_interleave(m, dim=0), self.warm
         x, values = self._run_stages(x, [stage], obs)
         if values is None:
             values = self._values(x, self.final_levels)

@@ -83,6 +83,23 @@ def test_table_cells_cover_the_protocol(protocol):
     assert calibration.dependencies()[0].steps == 90000
 
 
+def test_the_refine_depth_table_calibrates_each_depth_on_its_own_rollouts(protocol):
+    cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "refine_depth", ["hopper_medium"])}
+    depth = harness.load_protocol()["tables"]["refine_depth"]["depths"][0]
+    renoised = cells[f"tdp_inv@depth={depth}"]
+    assert renoised.profile == "cpu_inv" and renoised.overrides == (f"planners.tdp.refine_depth={depth}",)
+    calibration = renoised.dependencies()[0]
+    assert calibration.name == f"calibration-cpu_inv-value@refine_depth={depth}"
+    assert calibration.overrides == renoised.overrides and calibration.calibrate == "value"
+    assert cells["tdp_inv"].dependencies()[0].name == "calibration-cpu_inv-value"  # depth 0: Table 1's calibration
+    assert cells["tdp_inv"].dependencies()[0].overrides == ()
+    assert {c.seed for c in cells.values()} == {1} and "bc_nll" in cells
+    runner = harness.Runner(harness.load_protocol(), dry_run=True)
+    runner.run([calibration])
+    command = runner.commands[-1]
+    assert "planners.tdp.threshold=inf" in command and command[-1] == f"planners.tdp.refine_depth={depth}"
+
+
 def test_a_baseline_cell_averaged_over_other_checkpoints_is_stale(protocol):
     bc = next(c for c in harness.table_cells(protocol, "table1") if c.name == "bc")
     assert bc.checkpoints == 2 and bc.steps is None
@@ -123,6 +140,21 @@ def test_model_size_pairs_the_wide_model_with_the_cpu_model_and_the_likelihood_b
     assert [x.strip() for x in tdp[3:]] == ["50.0 ± 10.0", "60.0 ± 15.0", "+10.0 ± 5.0", "+0.0 ± 5.0"]
     cooler = next(r for r in rows if r[1].strip() == "TDP" and r[2].strip() == "0.5")
     assert cooler[3].strip() == cooler[4].strip() == "not run"
+
+
+def test_the_refine_depth_table_pairs_each_depth_with_depth_0_and_the_likelihood_bc(protocol):
+    protocol["tables"]["refine_depth"].update(depths=[4], methods=["tdp_inv"])
+    for name, method, returns in [("bc_nll", "bc_nll", [50.0, 70.0]), ("tdp_inv", "tdp_inv", [40.0, 60.0]),
+                                  ("tdp_inv@depth=4", "tdp_inv", [45.0, 75.0])]:
+        cell = harness.method_cell(protocol, "hopper_medium", 1, method, name)
+        harness.write_json_atomic(cell.path, {"result": {
+            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
+            "denoise_steps_per_decision": 7.0, "checkpoints": list(range(cell.checkpoints or 1))}})
+    rows = {r[3].strip(): [x.strip() for x in r[4:]] for r in
+            (line.split("|") for line in render.render_refine_depth(protocol, ["hopper_medium"]).splitlines()
+             if line.startswith("| hopper_medium | TDP_Inv"))}
+    assert rows["0"][:3] == ["50.0 ± 10.0", "-", "-10.0 ± 0.0"]
+    assert rows["4"][:4] == ["60.0 ± 15.0", "+10.0 ± 5.0", "+0.0 ± 5.0", "7.00"]
 
 
 def test_a_table_runs_resumes_and_renders(protocol, hopper_data, tmp_path):

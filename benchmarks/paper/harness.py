@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 RUNS = ROOT / "runs" / "paper"
-TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature", "model_size")
+TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature", "model_size", "refine_depth")
 
 
 def load_protocol(path: Path = HERE / "protocol.yaml") -> dict[str, Any]:
@@ -60,6 +60,8 @@ class Cell:
     (``task``, ``profile``, ``seed``) with hydra ``overrides``; ``calibrated``: the criterion whose
     calibrated threshold it gets (``quantile``: which one). ``algo``: a torchrl baseline.
     ``data``: the dataset's own returns. ``calibrate``: a calibration run of that criterion.
+    ``calibration_overrides``: planner overrides the calibration run shares with the cell (its threshold
+    then comes from rollouts of that setting, not the default's).
     ``steps``: the training steps a planner cell's model must have (``None``: any).
     ``checkpoints``: how many of a baseline's last actor checkpoints its score averages.
     """
@@ -75,6 +77,7 @@ class Cell:
     algo: str | None = None
     data: bool = False
     calibrate: str | None = None
+    calibration_overrides: tuple[str, ...] = ()
     steps: int | None = None
     checkpoints: int | None = None
 
@@ -89,12 +92,17 @@ class Cell:
     def dependencies(self) -> list[Cell]:
         if self.calibrated is None:
             return []
-        return [calibration_cell(self.task, self.seed, self.profile, self.calibrated, self.steps)]
+        return [calibration_cell(self.task, self.seed, self.profile, self.calibrated, self.steps,
+                                 self.calibration_overrides)]
 
 
-def calibration_cell(task: str, seed: int, profile: str, criterion: str, steps: int | None = None) -> Cell:
-    return Cell(task, seed, f"calibration-{profile}-{criterion}", profile=profile, planner="tdp", calibrate=criterion,
-                steps=steps)
+def calibration_cell(task: str, seed: int, profile: str, criterion: str, steps: int | None = None,
+                     overrides: tuple[str, ...] = ()) -> Cell:
+    """The calibration run of ``criterion`` on the model of (``task``, ``profile``, ``seed``), with the planner
+    ``overrides`` of the setting it calibrates (named by their last keys: ``calibration-cpu-value@refine_depth=4``)."""
+    variant = ",".join(o.rpartition(".")[2] for o in overrides)
+    return Cell(task, seed, f"calibration-{profile}-{criterion}" + (f"@{variant}" if variant else ""), profile=profile,
+                planner="tdp", overrides=tuple(overrides), calibrate=criterion, steps=steps)
 
 
 def planner_steps(protocol: dict, task: str) -> int:
@@ -185,6 +193,14 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
     if table == "model_size":  # each planner on the cpu model and on the wider one, at each temperature, beside BC
         return [cell(m) for m in spec["baselines"]] + [c for pair in spec["widths"].items() for m in pair
                                                        for c in at_temperatures(m)]
+    if table == "refine_depth":  # each planner at the paper's refinement and re-noised d levels first, beside BC
+        out = [cell(m) for m in spec["baselines"]]
+        for method in spec["methods"]:
+            out.append(cell(method))
+            for depth in spec["depths"]:
+                setting = (f"planners.{protocol['methods'][method]['planner']}.refine_depth={depth}",)
+                out.append(cell(method, depth_name(method, depth), setting, calibration_overrides=setting))
+        return out
     raise ValueError(f"unknown table {table!r}: expected one of {TABLES}")
 
 
@@ -229,6 +245,11 @@ def fig3_name(method: str, n: int) -> str:
 
 
 NO_REPLAN = "tdp_no_replan"  # Fig. 5's point at replanning ratio 0 (one initial plan per episode)
+
+
+def depth_name(method: str, depth: int) -> str:
+    """The refine-depth table's cell of ``method`` re-noising its carried plan ``depth`` levels: ``tdp_inv@depth=4``."""
+    return f"{method}@depth={depth}"
 
 
 def temperature_name(method: str, noise_scale: float) -> str:
@@ -448,7 +469,7 @@ class Runner:
         if cell.calibrate is not None:
             cal = self.protocol["calibration"]
             episodes, seed = cal["episodes"], cell.seed + cal["seed_offset"]
-            overrides = [f"planners.tdp.replan={cell.calibrate}", "planners.tdp.threshold=inf"]
+            overrides = [f"planners.tdp.replan={cell.calibrate}", "planners.tdp.threshold=inf", *cell.overrides]
         else:
             episodes, seed = self.protocol["evaluate"]["episodes"], cell.seed
             overrides = list(cell.overrides)

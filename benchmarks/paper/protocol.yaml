@@ -84,3 +84,11 @@ tables:
     widths: {tdp: tdp_wide, tdp_unguided: tdp_wide_unguided}   # the cpu profile's method -> the same on cpu_wide
     noise_scales: [0.5]       # also sampled at half temperature (the temperature table's remedy), on both widths
     baselines: [bc, bc_nll]
+  refine_depth:               # not in the paper: before each refinement the carried plan is re-noised `depth` levels
+                              # (planners.tdp.refine_depth), each setting with the threshold calibrated on its own
+                              # rollouts, so the replanning rate is the protocol's at every depth, not the depth-0 one's
+    tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert]
+    seed: 1                   # TDP_Inv's models (cpu_inv) are trained on seed 1
+    depths: [4]
+    methods: [tdp_inv, tdp]   # each at depth 0 (its Table 1 cell) and at each depth
+    baselines: [bc_nll]

@@ -14,6 +14,7 @@ from harness import (
     NO_REPLAN,
     TABLE4_SWEEPS,
     Pooled,
+    depth_name,
     fig3_name,
     fig5_name,
     load_paper_numbers,
@@ -372,8 +373,31 @@ def render_model_size(protocol: dict, tasks: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
+def render_refine_depth(protocol: dict, tasks: list[str] | None = None) -> str:
+    spec, tasks, pooled = _finished(protocol, "refine_depth", tasks)
+    bar = spec["baselines"][0]
+    lines = ["## Re-noising the carried plan before refining (not in the paper)", "", DATA_NOTE,
+             "Each planner on its Table 1 model (training seed "
+             f"{spec['seed']}): depth 0 is the paper's refinement (its Table 1 cell); depth d re-noises the carried plan "
+             "d levels before each refinement (`planners.tdp.refine_depth=d`, kappa + d calls), with the value threshold "
+             "calibrated on rollouts at that depth. Δ: paired over the shared evaluation episodes. The bar is "
+             f"{NAMES[bar]} (REPRODUCTION.md claim 9).", "",
+             f"| task | method | depth | score ± se | Δ vs depth 0 | Δ vs {NAMES[bar]} | calls/decision | replan interval |",
+             "|---|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        lines.append(f"| {task} | {NAMES[bar]} | - | {_score(pooled.get((task, bar)))} | - | - | - | - |")
+        for method in spec["methods"]:
+            base = pooled.get((task, method))
+            for depth, p in [(0, base), *((d, pooled.get((task, depth_name(method, d)))) for d in spec["depths"])]:
+                lines.append(f"| {task} | {NAMES[method]} | {depth} | {_score(p)} | {_delta(p, base)} | "
+                             f"{_delta(p, pooled.get((task, bar)))} | {_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | "
+                             f"{_num(p and p.mean('replan_interval'), '.1f')} |")
+    return "\n".join(lines)
+
+
 RENDERERS = {"table1": render_table1, "fig3": render_fig3, "table2": render_table2, "fig5": render_fig5,
-             "table4": render_table4, "temperature": render_temperature, "model_size": render_model_size}
+             "table4": render_table4, "temperature": render_temperature, "model_size": render_model_size,
+             "refine_depth": render_refine_depth}
 
 
 def render(protocol: dict, table: str, tasks: list[str] | None = None) -> Path:

@@ -7,7 +7,8 @@ At ``refine_depth = K - kappa`` every carried position but the conditioned first
 to level K (a ``sqrt(abar_K / abar_l)`` <= 0.03 share of the carried plan survives), and the
 denoising path is the triangular one but for the first position's level in the first two calls,
 so both routes should give the same distribution of actions. For each of ``--states`` states (an
-env reset, then ``--walk`` steps on triangular plans, the last plan carried), both routes plan
+env reset, ``--walk`` steps on triangular plans, then one more on the plan made there, which is
+carried into the comparison as a refinement would carry it), both routes plan
 ``--samples`` times from the state (fresh sampling noise each time): the per-dimension z of the
 difference of the mean actions, the action spreads, the mean ``J`` of the chosen plans and the
 distance of the mean planned next states. Prints a line per state and writes JSON (``--out``).
@@ -62,7 +63,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--states", type=int, default=8)
     parser.add_argument("--samples", type=int, default=40)
-    parser.add_argument("--walk", type=int, default=30, help="triangular steps from the reset before comparing")
+    parser.add_argument("--walk", type=int, default=30, help="triangular steps from the reset before the one whose plan is carried")
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()

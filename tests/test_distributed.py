@@ -41,18 +41,22 @@ import torch.distributed as dist
 sys.path.insert(0, {tests!r})
 from test_distributed import B, InverseDynamics, InverseDynamicsLoss, LossSum, _batch, _loss_sum, ACT, OBS
 
+def main():
+    rank, world = dist.get_rank(), dist.get_world_size()
+    torch.manual_seed(100 + rank)  # the ranks' own weights differ: DDP must broadcast rank 0's
+    module = LossSum(torch.nn.ModuleDict({{"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}}))
+    if rank == 0:
+        module.load_state_dict(_loss_sum().state_dict())
+    ddp = torch.nn.parallel.DistributedDataParallel(module, broadcast_buffers=False)
+    total, _ = ddp(_batch()[rank * B // world : (rank + 1) * B // world])
+    total.backward()
+    if rank == 0:
+        torch.save({{k: p.grad for k, p in module.named_parameters()}}, sys.argv[1])
+    dist.barrier()
+
+
 dist.init_process_group("gloo", timeout=timedelta(seconds=120))
-rank, world = dist.get_rank(), dist.get_world_size()
-torch.manual_seed(100 + rank)  # the ranks' own weights differ: DDP must broadcast rank 0's
-module = LossSum(torch.nn.ModuleDict({{"inv": InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=16), OBS, ACT)}}))
-if rank == 0:
-    module.load_state_dict(_loss_sum().state_dict())
-ddp = torch.nn.parallel.DistributedDataParallel(module, broadcast_buffers=False)
-total, _ = ddp(_batch()[rank * B // world : (rank + 1) * B // world])
-total.backward()
-if rank == 0:
-    torch.save({{k: p.grad for k, p in module.named_parameters()}}, sys.argv[1])
-dist.barrier()
+main()  # DDP's reducer holds the process group: it must be freed before the group is destroyed, not at exit
 dist.destroy_process_group()
 """
 

@@ -289,8 +289,11 @@ def test_methods_select_a_sweep_or_one_of_its_points_and_unknown_names_are_refus
     import run
 
     cells = harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])
-    assert {c.name for c in harness.select_methods(cells, ["diffuser@n=16", "tdp_fixed"])} == {
-        "diffuser@n=16", *(f"tdp_fixed@n={n}" for n in [1, 2, 4, 8, 16])}
+    assert [c.name for c in harness.select_methods(cells, ["diffuser@n=16", "tdp_fixed"])] == [
+        "diffuser@n=16", *(f"tdp_fixed@n={n}" for n in [1, 2, 4, 8, 16])]
+    planner_first = harness.select_methods(harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"], [0]),
+                                           ["tdp", "bc", "tdp"])
+    assert [c.name for c in planner_first] == ["tdp", "bc"]  # as named, not in the table's baselines-first order
     with pytest.raises(SystemExit):
         run.main(["fig3", "--methods", "diffuser@n=32", "--dry-run"])
     assert "name no cell" in capsys.readouterr().err

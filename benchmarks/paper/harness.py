@@ -528,8 +528,12 @@ def dataset_result(task: str) -> dict:
 
 def select_methods(cells: list[Cell], methods: list[str]) -> list[Cell]:
     """The ``cells`` of ``methods``: a method's name (all points of a sweep: ``diffuser``) or one
-    cell's (``diffuser@n=16``)."""
-    return [c for c in cells if c.name in methods or c.name.split("@")[0] in methods]
+    cell's (``diffuser@n=16``), in the order ``methods`` names them (a sweep's points, tasks and
+    seeds in table order), so a run computes the cells its caller wants first, first."""
+    chosen: list[Cell] = []
+    for method in methods:
+        chosen += [c for c in cells if (method in (c.name, c.name.split("@")[0])) and c not in chosen]
+    return chosen
 
 
 @dataclass

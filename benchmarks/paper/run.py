@@ -5,7 +5,7 @@
     python benchmarks/paper/run.py all --render-only                 # re-render every table from the cells
     python benchmarks/paper/run.py zoo                               # commit-ready zoo/ of the models behind the cells
     python benchmarks/paper/run.py table1 --dry-run                  # list the missing cells and their commands
-    python benchmarks/paper/run.py table1 --methods bc iql tdp       # only some methods' cells
+    python benchmarks/paper/run.py table1 --methods tdp bc iql       # only some methods' cells, in this order
 
 Tables: table1 (Table 1 / 3: scores and decisions/s), fig3 (Fig. 3 / 4: fixed replanning
 intervals), table2 (candidate selection), fig5 (value vs state criterion), table4 (WS / TWS /
@@ -37,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", help="only these tasks (default: the table's own)")
     parser.add_argument("--seeds", nargs="+", type=int, help="only these training seeds (default: the protocol's)")
     parser.add_argument("--methods", nargs="+", help="only the cells of these methods (a sweep's cells: its name "
-                        "before '@', e.g. diffuser, tdp_fixed, warm_start; one point: its cell name, e.g. diffuser@n=16)")
+                        "before '@', e.g. diffuser, tdp_fixed, warm_start; one point: its cell name, e.g. diffuser@n=16), "
+                        "run in the order named")
     parser.add_argument("--render-only", action="store_true", help="render the tables from the finished cells")
     parser.add_argument("--dry-run", action="store_true", help="print the missing cells' commands, run nothing")
     parser.add_argument("--protocol", type=Path, help="another protocol file (default: benchmarks/paper/protocol.yaml)")

@@ -474,6 +474,21 @@ def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_epi
     assert result["score_se"] == pytest.approx(scores.std(ddof=1) / 2.0) and result["score_se"] > 0
 
 
+def test_a_dataset_whose_episodes_outrun_the_evaluations_gets_no_score(tmp_path, monkeypatch, protocol):
+    from torchrl_tdp.data.generate import generate_pointmaze
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    generate_pointmaze("umaze", total_steps=800, episode_steps=400, ref_episodes=1, progress=False)
+    result = harness.dataset_result("pointmaze_umaze")  # its evaluation runs 300 steps
+    assert (result["episode_steps"], result["eval_episode_steps"]) == (400, 300)
+    assert "score_mean" not in result and "400 steps, the evaluation's 300" in result["not_comparable"]
+    cell = harness.method_cell(protocol, "pointmaze_umaze", 0, "data")
+    harness.write_json_atomic(cell.path, {"result": result})
+    table = render.render_table1(protocol, ["pointmaze_umaze"])
+    assert "| dataset (its own episodes) | not comparable ¶ |" in table
+    assert f"¶ The dataset's own return, {result['return_mean']:.1f}, has no score: its episodes run" in table
+
+
 def test_fig3_draws_each_method_in_one_colour_in_every_panel(protocol, monkeypatch):
     import matplotlib
 

@@ -509,7 +509,11 @@ class _Busy(Exception):
 
 
 def dataset_result(task: str) -> dict:
-    """The task dataset's own episodes: mean (± se) return and normalized score, as a cell result."""
+    """The task dataset's own episodes: mean (± se) return and normalized score, as a cell result.
+
+    No score where the episodes outrun the evaluation's (PointMaze data are 1000-step streams with
+    goals redrawn as reached, its evaluation 300-800 steps toward one goal): a longer episode's
+    return is not on the reference scores' scale."""
     from omegaconf import OmegaConf
 
     from torchrl_tdp.data import load_offline_data
@@ -517,10 +521,15 @@ def dataset_result(task: str) -> dict:
     spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
     data = load_offline_data(spec)
     returns = data.episode_returns().numpy()
+    longest = int(np.bincount(data.transitions["episode"].numpy()).max())
+    eval_steps = (data.eval_env_spec or {}).get("max_episode_steps")
     result = {"episodes": int(returns.size), "return_mean": float(returns.mean()),
               "return_se": standard_error(returns), "dataset": data.dataset_id,
-              "fingerprint": data.fingerprint()}
-    if data.ref_min_score is not None:
+              "fingerprint": data.fingerprint(), "episode_steps": longest, "eval_episode_steps": eval_steps}
+    if eval_steps is not None and longest > eval_steps:
+        result["not_comparable"] = (f"its episodes run up to {longest} steps, the evaluation's {eval_steps}: "
+                                    "their returns are not on the scale of the reference scores")
+    elif data.ref_min_score is not None:
         scores = data.normalized_score(returns)
         result.update(score_mean=float(scores.mean()), score_se=standard_error(scores))
     return result
@@ -565,6 +574,8 @@ class Pooled:
                 raise ValueError(f"the dataset cells of seeds {self.seeds} hold different datasets: "
                                  f"fingerprints {sorted(map(str, fingerprints))}")
             r = self.results[0]
+            if "not_comparable" in r:
+                return math.nan, math.nan, r["episodes"]
             return r.get("score_mean", r["return_mean"]), r.get("score_se", r["return_se"]), r["episodes"]
         s = self.scores()
         return float(s.mean()), standard_error(s), int(s.size)

@@ -45,7 +45,7 @@ def _score(p: Pooled | None) -> str:
     if p is None:
         return NOT_RUN
     mean, se, n = p.mean_se()
-    return f"{mean:.1f} ± {se:.1f}"
+    return "not comparable ¶" if math.isnan(mean) else f"{mean:.1f} ± {se:.1f}"
 
 
 def _by_seed(p: Pooled | None) -> str:
@@ -108,6 +108,10 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "
                 f"{_paper(paper.get(task, {}).get(m))} |")
         lines.append("")
+        data = rows.get("data")
+        if data is not None and "not_comparable" in data.results[0]:
+            lines += [f"¶ The dataset's own return, {data.results[0]['return_mean']:.1f}, has no score: "
+                      f"{data.results[0]['not_comparable']}.", ""]
         if other_data:
             lines += ["‡ trained on another generation of this dataset than the dataset row's (fingerprint "
                       f"`{data_print}`): " + "; ".join(f"{NAMES.get(m, m)} seed {seed} on `{fp}`"

@@ -44,8 +44,10 @@ DATA_NOTE = ("Ours: data made here (gymnasium v5 MuJoCo from the committed PPO b
 def _score(p: Pooled | None) -> str:
     if p is None:
         return NOT_RUN
+    if "not_comparable" in p.results[0]:
+        return "not comparable ¶"
     mean, se, n = p.mean_se()
-    return "not comparable ¶" if math.isnan(mean) else f"{mean:.1f} ± {se:.1f}"
+    return f"{mean:.1f} ± {se:.1f}"
 
 
 def _by_seed(p: Pooled | None) -> str:

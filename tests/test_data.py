@@ -7,7 +7,8 @@ from tensordict import TensorDict
 from torchrl_tdp.data import Normalizer, SegmentDataset, discounted_returns, load_offline_data, make_segment_buffer
 from torchrl_tdp.data.generate import generate_pointmaze
 from torchrl_tdp.data.offline import OfflineData
-from torchrl_tdp.data.pointmaze import GOAL_RADIUS, WaypointController, collect_episode, make_pointmaze
+from torchrl_tdp.data.pointmaze import (GOAL_RADIUS, WaypointController, WaypointPolicy, collect_episode,
+                                       make_pointmaze)
 
 
 @pytest.fixture()
@@ -123,6 +124,36 @@ def test_waypoint_controller_reaches_goals(maze):
                 break
         reached += bool(terminated)
     assert reached >= 9
+
+
+def test_the_waypoint_policy_acts_as_the_controller_on_the_flattened_observation():
+    env = make_pointmaze("medium", continuing=True, reset_target=False)
+    controller = WaypointController.for_env(env)
+    policy = WaypointPolicy.for_env_id("PointMaze_Medium-v3")
+    observations, expected = [], []
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):  # start, goal and every state in between: [x, y, vx, vy] then the goal, as make_env concatenates
+        action = controller(obs)
+        observations.append(torch.cat([torch.as_tensor(obs["observation"]), torch.as_tensor(obs["desired_goal"])]))
+        expected.append(torch.as_tensor(action))
+        obs, *_ = env.step(action)
+    td = policy(TensorDict({"observation": torch.stack(observations).float().reshape(4, 10, 6)}, [4, 10]))
+    assert td["action"].shape == (4, 10, 2)
+    torch.testing.assert_close(td["action"].reshape(40, 2), torch.stack(expected), atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="6-dim PointMaze observation"):
+        policy(TensorDict({"observation": torch.zeros(3, 4)}, [3]))
+
+
+def test_the_waypoint_policys_noise_comes_from_torchs_seed():
+    policy = WaypointPolicy.for_env_id("PointMaze_UMaze-v3", action_noise=0.1)
+    obs = torch.tensor([[0.3, 0.1, 0.0, 0.0, 0.32, 0.12]] * 8)  # the goal in its cell: an unclipped PD action
+    actions = []
+    for seed in (0, 0, 1):
+        torch.manual_seed(seed)
+        actions.append(policy(TensorDict({"observation": obs}, [8]))["action"])
+    noiseless = WaypointPolicy.for_env_id("PointMaze_UMaze-v3")(TensorDict({"observation": obs}, [8]))["action"]
+    assert torch.equal(actions[0], actions[1]) and not torch.equal(actions[0], actions[2])
+    assert 0.03 < (actions[0] - noiseless).std() < 0.2 and actions[0].abs().max() <= 1.0
 
 
 def test_bad_specs_and_missing_data(minari_root, monkeypatch):

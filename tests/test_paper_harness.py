@@ -5,6 +5,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import torchrl_tdp.zoo
@@ -466,7 +467,7 @@ def test_a_baseline_method_with_overrides_trains_in_its_own_run_dir(protocol):
 def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_episodes(maze_data):
     from torchrl_tdp.data import load_offline_data
 
-    result = harness.dataset_result("pointmaze_umaze")
+    result = harness.dataset_result("pointmaze_umaze", seed=0, episodes=2, num_envs=2)
     data = load_offline_data("minari:tdp/pointmaze/umaze-dense-v0")
     scores = data.normalized_score(data.episode_returns().numpy())
     assert result["episodes"] == 4 and result["fingerprint"] == data.fingerprint()
@@ -474,19 +475,29 @@ def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_epi
     assert result["score_se"] == pytest.approx(scores.std(ddof=1) / 2.0) and result["score_se"] > 0
 
 
-def test_a_dataset_whose_episodes_outrun_the_evaluations_gets_no_score(tmp_path, monkeypatch, protocol):
+def test_a_dataset_whose_episodes_outrun_the_evaluations_is_scored_by_its_behaviour(tmp_path, monkeypatch, protocol):
+    from torchrl_tdp.data import load_offline_data
     from torchrl_tdp.data.generate import generate_pointmaze
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     generate_pointmaze("umaze", total_steps=800, episode_steps=400, ref_episodes=1, progress=False)
-    result = harness.dataset_result("pointmaze_umaze")  # its evaluation runs 300 steps
+    result = harness.dataset_result("pointmaze_umaze", seed=0, episodes=3, num_envs=2)  # its evaluation runs 300 steps
     assert (result["episode_steps"], result["eval_episode_steps"]) == (400, 300)
-    assert "score_mean" not in result and "400 steps, the evaluation's 300" in result["not_comparable"]
+    assert "400 steps, the evaluation's 300" in result["not_comparable"]
+    assert "action noise 0.1" in result["behaviour"] and len(result["returns"]) == 3  # 2 rounds: 2 envs, then 1
+    low, high = result["ref_scores"]
+    scores = 100 * (np.asarray(result["returns"]) - low) / (high - low)
+    assert result["score_mean"] == pytest.approx(scores.mean()) and result["score_mean"] > 50  # the controller's score
+    data = load_offline_data("minari:tdp/pointmaze/umaze-dense-v0")
+    assert result["return_mean"] == pytest.approx(data.episode_returns().mean().item())  # still the data's own
+    again = harness.dataset_result("pointmaze_umaze", seed=0, episodes=3, num_envs=2)
+    assert again["returns"] == result["returns"]  # the evaluation seeds fix the start states and the noise
     cell = harness.method_cell(protocol, "pointmaze_umaze", 0, "data")
     harness.write_json_atomic(cell.path, {"result": result})
     table = render.render_table1(protocol, ["pointmaze_umaze"])
-    assert "| dataset (its own episodes) | not comparable ¶ |" in table
+    assert f"| dataset (its own episodes) | {result['score_mean']:.1f} ± {result['score_se']:.1f} ¶ |" in table
     assert f"¶ The dataset's own return, {result['return_mean']:.1f}, has no score: its episodes run" in table
+    assert "The row is the behaviour instead: the data's waypoint controller" in table
 
 
 def test_fig3_draws_each_method_in_one_colour_in_every_panel(protocol, monkeypatch):

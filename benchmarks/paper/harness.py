@@ -410,7 +410,8 @@ class Runner:
 
     def _result(self, cell: Cell) -> tuple[dict, list[str]]:
         if cell.data:
-            return ({} if self.dry_run else dataset_result(cell.task)), []
+            ev = self.protocol["evaluate"]
+            return ({} if self.dry_run else dataset_result(cell.task, cell.seed, ev["episodes"], ev["num_envs"])), []
         if cell.algo is not None:
             return self._baseline(cell)
         return self._planner(cell)
@@ -508,12 +509,15 @@ class _Busy(Exception):
     pass
 
 
-def dataset_result(task: str) -> dict:
+def dataset_result(task: str, seed: int, episodes: int, num_envs: int) -> dict:
     """The task dataset's own episodes: mean (± se) return and normalized score, as a cell result.
 
     No score where the episodes outrun the evaluation's (PointMaze data are 1000-step streams with
     goals redrawn as reached, its evaluation 300-800 steps toward one goal): a longer episode's
-    return is not on the reference scores' scale."""
+    return is not on the reference scores' scale. For data made here by the waypoint controller
+    (its card beside the data), the row is then the behaviour instead: that controller, at the data's
+    action noise, on the planners' ``episodes`` evaluation episodes (seed ``seed``, ``num_envs`` batched,
+    the same start states), scored as they are (``behaviour`` says so)."""
     from omegaconf import OmegaConf
 
     from torchrl_tdp.data import load_offline_data
@@ -529,10 +533,42 @@ def dataset_result(task: str) -> dict:
     if eval_steps is not None and longest > eval_steps:
         result["not_comparable"] = (f"its episodes run up to {longest} steps, the evaluation's {eval_steps}: "
                                     "their returns are not on the scale of the reference scores")
+        card = _card(data.dataset_id)
+        if card is not None and str(card.get("env", "")).startswith("PointMaze"):
+            result.update(_waypoint_behaviour(data, card["action_noise"], seed, episodes, num_envs))
     elif data.ref_min_score is not None:
         scores = data.normalized_score(returns)
         result.update(score_mean=float(scores.mean()), score_se=standard_error(scores))
     return result
+
+
+def _card(spec: str) -> dict | None:
+    """The card a dataset made here carries beside its Minari files (``None`` for any other data)."""
+    from minari.storage import get_dataset_path
+
+    from torchrl_tdp.data.offline import parse_spec
+
+    source, name = parse_spec(spec)
+    path = get_dataset_path(name) / "card.json" if source == "minari" else None
+    return json.loads(path.read_text()) if path is not None and path.exists() else None
+
+
+def _waypoint_behaviour(data, action_noise: float, seed: int, episodes: int, num_envs: int) -> dict:
+    """The waypoint controller's evaluation: ``returns``, ``score_mean``, ``score_se``, ``ref_scores``, ``behaviour``."""
+    from torchrl_tdp.data.pointmaze import WaypointPolicy
+    from torchrl_tdp.envs import close_env, env_from_spec, make_env
+    from torchrl_tdp.evaluation import evaluate_planner
+
+    env_id, kwargs = env_from_spec(data.eval_env_spec)
+    env = make_env(env_id, kwargs, num_envs=min(num_envs, episodes), observation_keys=data.observation_keys)
+    try:
+        result = evaluate_planner(env, WaypointPolicy.for_env_id(env_id, kwargs, action_noise), episodes,
+                                  kwargs["max_episode_steps"], (data.ref_min_score, data.ref_max_score), seed)
+    finally:
+        close_env(env)
+    keep = ("returns", "lengths", "ref_scores", "score_mean", "score_se")  # return_mean stays the data's
+    return {**{k: result[k] for k in keep if k in result},
+            "behaviour": f"the data's waypoint controller (action noise {action_noise}) on the evaluation episodes"}
 
 
 def select_methods(cells: list[Cell], methods: list[str]) -> list[Cell]:

@@ -44,10 +44,10 @@ DATA_NOTE = ("Ours: data made here (gymnasium v5 MuJoCo from the committed PPO b
 def _score(p: Pooled | None) -> str:
     if p is None:
         return NOT_RUN
-    if "not_comparable" in p.results[0]:
+    if "not_comparable" in p.results[0] and "behaviour" not in p.results[0]:
         return "not comparable ¶"
     mean, se, n = p.mean_se()
-    return f"{mean:.1f} ± {se:.1f}"
+    return f"{mean:.1f} ± {se:.1f}" + (" ¶" if "behaviour" in p.results[0] else "")
 
 
 def _by_seed(p: Pooled | None) -> str:
@@ -112,8 +112,11 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
         lines.append("")
         data = rows.get("data")
         if data is not None and "not_comparable" in data.results[0]:
-            lines += [f"¶ The dataset's own return, {data.results[0]['return_mean']:.1f}, has no score: "
-                      f"{data.results[0]['not_comparable']}.", ""]
+            first = data.results[0]
+            behaviour = (f" The row is the behaviour instead: {first['behaviour']} (the planners' start states)."
+                         if "behaviour" in first else "")
+            lines += [f"¶ The dataset's own return, {first['return_mean']:.1f}, has no score: "
+                      f"{first['not_comparable']}.{behaviour}", ""]
         if other_data:
             lines += ["‡ trained on another generation of this dataset than the dataset row's (fingerprint "
                       f"`{data_print}`): " + "; ".join(f"{NAMES.get(m, m)} seed {seed} on `{fp}`"

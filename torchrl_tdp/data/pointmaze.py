@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
+import torch
+from tensordict import TensorDictBase
 
 MAZES = {"umaze": "PointMaze_UMaze-v3", "medium": "PointMaze_Medium-v3", "large": "PointMaze_Large-v3"}
 # D4RL maze2d evaluation horizons
@@ -82,14 +84,48 @@ class WaypointController:
             return goal if len(path) == 1 else np.asarray(self.cell_rowcol_to_xy(np.array(path[1])))
         return np.asarray(self.cell_rowcol_to_xy(np.array(path[1])))
 
+    def pd_action(self, xy: np.ndarray, velocity: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The PD action toward the next waypoint, before noise and clipping."""
+        return self.p_gain * (self.waypoint(xy, goal) - xy) - self.d_gain * velocity
+
     def __call__(self, obs: dict, rng: np.random.Generator | None = None) -> np.ndarray:
-        xy, velocity = obs["observation"][:2], obs["observation"][2:4]
-        goal = obs["desired_goal"]
-        target = self.waypoint(xy, goal)
-        action = self.p_gain * (target - xy) - self.d_gain * velocity
+        action = self.pd_action(obs["observation"][:2], obs["observation"][2:4], obs["desired_goal"])
         if self.action_noise and rng is not None:
             action = action + rng.normal(0.0, self.action_noise, size=action.shape)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+class WaypointPolicy:
+    """The controller as a TorchRL policy on ``make_env``'s PointMaze observation: ``observation``
+    ``[*B, 6]`` (x, y, vx, vy, goal x, goal y) in, ``action`` ``[*B, 2]`` out. The action noise is
+    drawn from torch's global generator, which ``run_rounds`` seeds per evaluation round."""
+
+    def __init__(self, controller: WaypointController):
+        self.controller = controller
+
+    @classmethod
+    def for_env_id(cls, env_id: str, env_kwargs: dict | None = None, action_noise: float = 0.0) -> "WaypointPolicy":
+        """The policy for the maze of gymnasium-robotics' ``env_id`` (``PointMaze_Medium-v3``)."""
+        import gymnasium_robotics
+
+        gym.register_envs(gymnasium_robotics)
+        env = gym.make(env_id, **(env_kwargs or {}))
+        try:
+            return cls(WaypointController.for_env(env, action_noise=action_noise))
+        finally:
+            env.close()
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict["observation"]
+        if obs.shape[-1] != 6:
+            raise ValueError(f"WaypointPolicy reads a 6-dim PointMaze observation (x, y, vx, vy, goal x, goal y), "
+                             f"got {obs.shape[-1]} dims")
+        flat = obs.reshape(-1, 6).double().numpy()
+        actions = torch.as_tensor(np.stack([self.controller.pd_action(o[:2], o[2:4], o[4:]) for o in flat]))
+        if self.controller.action_noise:
+            actions = actions + self.controller.action_noise * torch.randn(actions.shape, dtype=actions.dtype)
+        tensordict["action"] = actions.clamp(-1.0, 1.0).to(obs.dtype).reshape(*obs.shape[:-1], 2)
+        return tensordict
 
 
 def _episode_return(env: gym.Env, policy, seed: int, rng: np.random.Generator) -> tuple[float, bool]:

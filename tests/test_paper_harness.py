@@ -495,7 +495,8 @@ def test_a_dataset_whose_episodes_outrun_the_evaluations_is_scored_by_its_behavi
     cell = harness.method_cell(protocol, "pointmaze_umaze", 0, "data")
     harness.write_json_atomic(cell.path, {"result": result})
     table = render.render_table1(protocol, ["pointmaze_umaze"])
-    assert f"| dataset (its own episodes) | {result['score_mean']:.1f} ± {result['score_se']:.1f} ¶ |" in table
+    row = f"| {render.BEHAVIOUR_NAME} | {result['score_mean']:.1f} ± {result['score_se']:.1f} ¶ |"
+    assert row in table
     assert f"¶ The dataset's own return, {result['return_mean']:.1f}, has no score: its episodes run" in table
     assert "The row is the behaviour instead: the data's waypoint controller" in table
 

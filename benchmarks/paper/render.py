@@ -35,6 +35,7 @@ NAMES = {
     "warm_start": "Warm-Start", "tree_warm_start": "Tree-Warm-Start", "ddim": "DDIM",
     "tdp_wide": "TDP (cpu_wide)", "tdp_wide_unguided": "control: TDP without guidance (cpu_wide)",
 }
+BEHAVIOUR_NAME = "behaviour policy (the data's controller, evaluated)"  # a dataset row whose returns have no score
 NOT_RUN = "not run"
 DATA_NOTE = ("Ours: data made here (gymnasium v5 MuJoCo from the committed PPO behaviour policies; "
              "PointMaze on gymnasium-robotics), `cpu` profiles on 2 CPU cores. Paper: D4RL v2 data, "
@@ -103,8 +104,9 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             mark = " ‡" if m in other_data else ""
+            name = BEHAVIOUR_NAME if p is not None and "behaviour" in p.results[0] else NAMES.get(m, m)
             lines.append(
-                f"| {NAMES.get(m, m)}{mark} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
+                f"| {name}{mark} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
                 f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "
                 f"{_num(p and p.mean('decisions_per_s'), '.2f')} | "
                 f"{_num(p and p.mean('denoise_steps_per_decision'), '.2f')} | {_num(p and p.mean('replan_interval'), '.1f')} | "

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_tdp.data.offline import staged_dataset
+from torchrl_tdp.envs.builders import register_robotics
 from torchrl_tdp.envs.scores import D4RL_REF_SCORES
 
 KITCHEN_TASKS = {  # the four tasks of D4RL's kitchen datasets (and of their evaluation)
@@ -30,14 +31,13 @@ def generate_kitchen(kind: str = "mixed", episodes: int = 4, episode_steps: int 
     """Write ``tdp/kitchen/<kind>-random-v0``: ``episodes`` random-action episodes of at most
     ``episode_steps`` steps on FrankaKitchen-v1 with ``kind``'s tasks; returns its card."""
     import gymnasium as gym
-    import gymnasium_robotics
     import minari
 
     if kind not in KITCHEN_TASKS:
         raise ValueError(f"unknown kitchen dataset kind {kind!r}: expected one of {sorted(KITCHEN_TASKS)}")
     if episodes < 1 or episode_steps < 1:
         raise ValueError(f"episodes and episode_steps must be >= 1, got {episodes} and {episode_steps}")
-    gym.register_envs(gymnasium_robotics)
+    register_robotics()
     dataset_id = dataset_id or f"tdp/kitchen/{kind}-random-v0"
     ref_min, ref_max = D4RL_REF_SCORES["kitchen"]
     with staged_dataset(dataset_id, overwrite) as path:

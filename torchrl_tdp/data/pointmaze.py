@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_tdp.envs.builders import register_robotics
+
 MAZES = {"umaze": "PointMaze_UMaze-v3", "medium": "PointMaze_Medium-v3", "large": "PointMaze_Large-v3"}
 # D4RL maze2d evaluation horizons
 EVAL_EPISODE_STEPS = {"umaze": 300, "medium": 600, "large": 800}
@@ -22,13 +24,11 @@ EVAL_EPISODE_STEPS = {"umaze": 300, "medium": 600, "large": 800}
 def make_pointmaze(maze: str, reward_type: str = "dense", *, continuing: bool = True, reset_target: bool = True,
                    max_episode_steps: int | None = None) -> gym.Env:
     """A gymnasium PointMaze env: ``maze`` in ``umaze | medium | large``, ``reward_type`` dense or sparse."""
-    import gymnasium_robotics
-
     if maze not in MAZES:
         raise ValueError(f"unknown maze {maze!r}: expected one of {sorted(MAZES)}")
     if reward_type not in ("dense", "sparse"):
         raise ValueError(f"unknown reward type {reward_type!r}: expected 'dense' or 'sparse'")
-    gym.register_envs(gymnasium_robotics)
+    register_robotics()
     return gym.make(
         MAZES[maze], reward_type=reward_type, continuing_task=continuing, reset_target=reset_target,
         max_episode_steps=max_episode_steps or EVAL_EPISODE_STEPS[maze],
@@ -106,9 +106,7 @@ class WaypointPolicy:
     @classmethod
     def for_env_id(cls, env_id: str, env_kwargs: dict | None = None, action_noise: float = 0.0) -> "WaypointPolicy":
         """The policy for the maze of gymnasium-robotics' ``env_id`` (``PointMaze_Medium-v3``)."""
-        import gymnasium_robotics
-
-        gym.register_envs(gymnasium_robotics)
+        register_robotics()
         env = gym.make(env_id, **(env_kwargs or {}))
         try:
             return cls(WaypointController.for_env(env, action_noise=action_noise))

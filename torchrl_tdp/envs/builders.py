@@ -20,7 +20,8 @@ from torchrl.envs import (
 
 
 
-def _register_robotics() -> None:
+def register_robotics() -> None:
+    """Register gymnasium-robotics' envs (PointMaze, FrankaKitchen) with gymnasium."""
     import gymnasium as gym
     import gymnasium_robotics
 
@@ -33,7 +34,7 @@ def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
     ``observation_keys`` order, as the dataset loader does) into ``observation``, ``is_init``,
     ``step_count`` and ``episode_reward``."""
     if env_id.startswith("PointMaze") or env_id.startswith("FrankaKitchen"):
-        _register_robotics()
+        register_robotics()
     env = GymEnv(env_id, **(env_kwargs or {}))
     transforms = [DoubleToFloat()]
     obs_keys = [k for k in observation_keys if k in env.observation_spec.keys()]

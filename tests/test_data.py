@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_tdp.data import Normalizer, SegmentDataset, discounted_returns, load_offline_data, make_segment_buffer
-from torchrl_tdp.data.generate import generate_pointmaze
+from torchrl_tdp.data.generate import generate_pointmaze, load_or_generate, pointmaze_dataset_id
 from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.data.pointmaze import (GOAL_RADIUS, WaypointController, WaypointPolicy, collect_episode,
                                        make_pointmaze)
@@ -154,6 +154,18 @@ def test_the_waypoint_policys_noise_comes_from_torchs_seed():
     noiseless = WaypointPolicy.for_env_id("PointMaze_UMaze-v3")(TensorDict({"observation": obs}, [8]))["action"]
     assert torch.equal(actions[0], actions[1]) and not torch.equal(actions[0], actions[2])
     assert 0.03 < (actions[0] - noiseless).std() < 0.2 and actions[0].abs().max() <= 1.0
+
+
+def test_load_or_generate_makes_a_missing_task_dataset_once(minari_root):
+    spec = "minari:" + pointmaze_dataset_id("umaze", "dense")
+    with pytest.raises(FileNotFoundError, match="generate"):
+        load_or_generate(spec)
+    made = load_or_generate(spec, ["pointmaze-umaze", "--reward", "dense", "--steps", "300"])
+    assert made.transitions.numel() == 300
+    again = load_or_generate(spec, ["pointmaze-umaze", "--reward", "dense", "--steps", "50"])  # loaded, not made
+    assert again.fingerprint() == made.fingerprint()
+    with pytest.raises(ValueError, match="not the dataset"):
+        load_or_generate("minari:tdp/pointmaze/other-v0", ["pointmaze-umaze", "--reward", "sparse", "--steps", "50"])
 
 
 def test_bad_specs_and_missing_data(minari_root, monkeypatch):

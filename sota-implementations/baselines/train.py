@@ -6,7 +6,8 @@
 ``algo``: iql (torchrl ``IQLLoss``), cql (``CQLLoss``), td3bc (``TD3BCLoss``), bc (``BCLoss``, mean
 squared error), bc_nll (``BCLoss``, likelihood of a TanhNormal actor);
 each config in ``configs/algo/`` gives the method's published hyperparameters. The data are the
-task's dataset (the same transitions the planners train on), in a torchrl replay buffer.
+task's dataset (the same transitions the planners train on; a task's own dataset missing here is made
+first, as the planners' ``train.py`` does), in a torchrl replay buffer.
 Checkpoints (``<run_dir>/checkpoint.pt``) are written atomically every
 ``train.checkpoint_every`` steps and a run started again resumes; a finished run only evaluates.
 The evaluation (``<evaluate.out_dir>/results.json``, the same format and evaluation seeds as the
@@ -50,7 +51,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_tdp.checkpoint import check_dataset, check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_tdp.data import load_offline_data  # noqa: E402
+from torchrl_tdp.data.generate import load_or_generate  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import average_checkpoints, evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
@@ -76,7 +77,8 @@ def _train(cfg: DictConfig) -> dict:
         stale.unlink(missing_ok=True)
     actor_steps = evaluated_steps(cfg)
     device = resolve_device(cfg.device)
-    data = load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
+    own = cfg.dataset.spec == cfg.task.dataset  # the task's own dataset is made here when missing
+    data = load_or_generate(cfg.dataset.spec, cfg.task.get("generate") if own else None, cfg.dataset.download)
     fingerprint = data.fingerprint()
     obs_loc, obs_scale = observation_stats(data) if cfg.algo.normalize_observations else (None, None)
     rew_scale = reward_scale(cfg, data)

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +12,8 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from torchrl_tdp.checkpoint import check_dimensions
-from torchrl_tdp.data import SegmentDataset, load_offline_data
+from torchrl_tdp.data import SegmentDataset
+from torchrl_tdp.data.generate import load_or_generate
 from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS, OfflineData
 from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
@@ -140,13 +139,8 @@ def model_config(cfg: DictConfig) -> dict[str, Any]:
 def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> OfflineData:
     """Load ``cfg.dataset.spec``; with ``generate_missing``, make the task's own dataset first
     (only when the spec is that dataset: a misspelled or foreign id fails with its own error)."""
-    try:
-        return load_offline_data(cfg.dataset.spec, download=cfg.dataset.download)
-    except FileNotFoundError:
-        if not (generate_missing and cfg.task.get("generate") and cfg.dataset.spec == cfg.task.dataset):
-            raise
-    subprocess.run([sys.executable, "-m", "torchrl_tdp.data.generate", *cfg.task.generate], check=True)
-    return load_offline_data(cfg.dataset.spec)
+    own = generate_missing and cfg.dataset.spec == cfg.task.dataset
+    return load_or_generate(cfg.dataset.spec, cfg.task.get("generate") if own else None, cfg.dataset.download)
 
 
 def make_dataset(cfg: DictConfig, data: OfflineData, normalizers: tuple[Normalizer, Normalizer] | None = None,

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from torchrl_tdp.data import locomotion, pointmaze
 from torchrl_tdp.data.kitchen import KITCHEN_TASKS, generate_kitchen
-from torchrl_tdp.data.offline import staged_dataset
+from torchrl_tdp.data.offline import OfflineData, load_offline_data, parse_spec, staged_dataset
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
@@ -118,6 +118,21 @@ def generate_pointmaze(
         }
         (Path(path) / "card.json").write_text(json.dumps(card, indent=2))
     return card
+
+
+def load_or_generate(spec: str, generate: list[str] | None = None, download: bool = False) -> OfflineData:
+    """Load dataset ``spec``; when it is not here and ``generate`` is given (the arguments of
+    ``python -m torchrl_tdp.data.generate``, a task config's ``generate``), make it first.
+    Without ``generate`` a missing dataset fails with the loader's own error."""
+    try:
+        return load_offline_data(spec, download=download)
+    except FileNotFoundError:
+        if not generate:
+            raise
+    made = main(list(generate))["dataset_id"]
+    if parse_spec(spec) != ("minari", made):
+        raise ValueError(f"generate {list(generate)} made minari:{made}, not the dataset {spec} it was asked for")
+    return load_offline_data(spec)
 
 
 def main(argv: list[str] | None = None) -> dict:

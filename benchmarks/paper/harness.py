@@ -520,10 +520,10 @@ def dataset_result(task: str, seed: int, episodes: int, num_envs: int) -> dict:
     the same start states), scored as they are (``behaviour`` says so)."""
     from omegaconf import OmegaConf
 
-    from torchrl_tdp.data import load_offline_data
+    from torchrl_tdp.data.generate import load_or_generate
 
-    spec = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml").dataset
-    data = load_offline_data(spec)
+    config = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml")
+    data = load_or_generate(config.dataset, config.get("generate"))
     returns = data.episode_returns().numpy()
     longest = int(np.bincount(data.transitions["episode"].numpy()).max())
     eval_steps = (data.eval_env_spec or {}).get("max_episode_steps")

@@ -129,7 +129,7 @@ def load_or_generate(spec: str, generate: list[str] | None = None, download: boo
     except FileNotFoundError:
         if not generate:
             raise
-    made = main(list(generate))["dataset_id"]
+    made = main([str(arg) for arg in generate])["dataset_id"]
     if parse_spec(spec) != ("minari", made):
         raise ValueError(f"generate {list(generate)} made minari:{made}, not the dataset {spec} it was asked for")
     return load_offline_data(spec)

@@ -96,7 +96,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     for stale in run_dir.glob(f".{ckpt_path.name}.*.tmp") if main_rank else ():  # left by a killed write
         stale.unlink(missing_ok=True)
     stage = time.perf_counter()
-    data = make_offline_data(cfg, generate_missing=cfg.task.get("generate") is not None)
+    data = make_offline_data(cfg, generate_missing=True)
     fingerprint = data.fingerprint()
     dataset = make_dataset(cfg, data)
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "

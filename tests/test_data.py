@@ -158,14 +158,18 @@ def test_the_waypoint_policys_noise_comes_from_torchs_seed():
 
 def test_load_or_generate_makes_a_missing_task_dataset_once(minari_root):
     spec = "minari:" + pointmaze_dataset_id("umaze", "dense")
+    task = {"dataset": spec, "generate": ["pointmaze-umaze", "--reward", "dense", "--steps", "300"]}
     with pytest.raises(FileNotFoundError, match="generate"):
         load_or_generate(spec)
-    made = load_or_generate(spec, ["pointmaze-umaze", "--reward", "dense", "--steps", "300"])
+    with pytest.raises(FileNotFoundError, match="generate"):  # not the task's own dataset: not made
+        load_or_generate(spec, {**task, "dataset": "minari:tdp/pointmaze/other-v0"})
+    made = load_or_generate(spec, task)
     assert made.transitions.numel() == 300
-    again = load_or_generate(spec, ["pointmaze-umaze", "--reward", "dense", "--steps", "50"])  # loaded, not made
-    assert again.fingerprint() == made.fingerprint()
+    again = load_or_generate(spec, {**task, "generate": ["pointmaze-umaze", "--reward", "dense", "--steps", "50"]})
+    assert again.fingerprint() == made.fingerprint()  # loaded, not made
+    other = "minari:tdp/pointmaze/other-v0"
     with pytest.raises(ValueError, match="not the dataset"):
-        load_or_generate("minari:tdp/pointmaze/other-v0", ["pointmaze-umaze", "--reward", "sparse", "--steps", "50"])
+        load_or_generate(other, {"dataset": other, "generate": ["pointmaze-umaze", "--reward", "sparse", "--steps", "50"]})
 
 
 def test_bad_specs_and_missing_data(minari_root, monkeypatch):

@@ -523,7 +523,7 @@ def dataset_result(task: str, seed: int, episodes: int, num_envs: int) -> dict:
     from torchrl_tdp.data.generate import load_or_generate
 
     config = OmegaConf.load(ROOT / "configs" / "task" / f"{task}.yaml")
-    data = load_or_generate(config.dataset, config.get("generate"))
+    data = load_or_generate(config.dataset, config)
     returns = data.episode_returns().numpy()
     longest = int(np.bincount(data.transitions["episode"].numpy()).max())
     eval_steps = (data.eval_env_spec or {}).get("max_episode_steps")

@@ -77,8 +77,7 @@ def _train(cfg: DictConfig) -> dict:
         stale.unlink(missing_ok=True)
     actor_steps = evaluated_steps(cfg)
     device = resolve_device(cfg.device)
-    own = cfg.dataset.spec == cfg.task.dataset  # the task's own dataset is made here when missing
-    data = load_or_generate(cfg.dataset.spec, cfg.task.get("generate") if own else None, cfg.dataset.download)
+    data = load_or_generate(cfg.dataset.spec, cfg.task, cfg.dataset.download)  # the task's own is made when missing
     fingerprint = data.fingerprint()
     obs_loc, obs_scale = observation_stats(data) if cfg.algo.normalize_observations else (None, None)
     rew_scale = reward_scale(cfg, data)

@@ -139,8 +139,7 @@ def model_config(cfg: DictConfig) -> dict[str, Any]:
 def make_offline_data(cfg: DictConfig, generate_missing: bool = False) -> OfflineData:
     """Load ``cfg.dataset.spec``; with ``generate_missing``, make the task's own dataset first
     (only when the spec is that dataset: a misspelled or foreign id fails with its own error)."""
-    own = generate_missing and cfg.dataset.spec == cfg.task.dataset
-    return load_or_generate(cfg.dataset.spec, cfg.task.get("generate") if own else None, cfg.dataset.download)
+    return load_or_generate(cfg.dataset.spec, cfg.task if generate_missing else None, cfg.dataset.download)
 
 
 def make_dataset(cfg: DictConfig, data: OfflineData, normalizers: tuple[Normalizer, Normalizer] | None = None,

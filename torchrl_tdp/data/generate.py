@@ -15,7 +15,9 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -120,13 +122,15 @@ def generate_pointmaze(
     return card
 
 
-def load_or_generate(spec: str, generate: list[str] | None = None, download: bool = False) -> OfflineData:
-    """Load dataset ``spec``; when it is not here and ``generate`` is given (the arguments of
-    ``python -m torchrl_tdp.data.generate``, a task config's ``generate``), make it first.
-    Without ``generate`` a missing dataset fails with the loader's own error."""
+def load_or_generate(spec: str, task: Mapping[str, Any] | None = None, download: bool = False) -> OfflineData:
+    """Load dataset ``spec``; when it is not here and it is ``task``'s own dataset (a task config:
+    ``task["dataset"] == spec``, made by ``python -m torchrl_tdp.data.generate <task["generate"]>``),
+    make it first. Any other missing dataset (no task, a foreign or misspelled id, a task without
+    ``generate``) fails with the loader's own error."""
     try:
         return load_offline_data(spec, download=download)
     except FileNotFoundError:
+        generate = task.get("generate") if task is not None and task.get("dataset") == spec else None
         if not generate:
             raise
     made = main([str(arg) for arg in generate])["dataset_id"]

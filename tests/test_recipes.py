@@ -402,6 +402,28 @@ def test_paired_difference_pairs_the_shared_first_episodes():
         paired_difference(a, {"returns": []})
 
 
+def test_an_evaluation_round_stops_once_its_kept_episodes_end_and_keeps_them_as_the_full_rollout_would():
+    from torchrl.envs import GymEnv, RewardSum, SerialEnv, TransformedEnv
+
+    from torchrl_tdp.evaluation import _first_episode, run_rounds
+
+    env = TransformedEnv(SerialEnv(3, lambda: GymEnv("CartPole-v1")), RewardSum())
+
+    def policy(tensordict):  # random actions from torch's global stream, like a planner's noise
+        return tensordict.set("action", env.action_spec.rand())
+
+    records = run_rounds(env, policy, [0, 1], num_episodes=5, max_steps=200, seed=7)
+    for r, keep, record in zip((0, 1), (3, 2), records):
+        env.set_seed(7 + 1000 * r)
+        torch.manual_seed(7 + 1000 * r)
+        full = env.rollout(200, policy, break_when_any_done=False)
+        end = _first_episode(full["next", "done"].reshape(3, -1))[:keep]
+        assert record["returns"] == [float(full[e, int(end[e])]["next", "episode_reward"]) for e in range(keep)]
+        assert record["lengths"] == (end + 1).tolist()
+        assert len(record["seconds"]) == int(end.max()) + 1 < 200  # no decision after the last kept episode
+    env.close()
+
+
 def test_averaging_checkpoints_averages_each_episode_over_them_and_stays_paired():
     from torchrl_tdp.evaluation import average_checkpoints, paired_difference
 

@@ -88,6 +88,24 @@ def _first_episode(done: torch.Tensor) -> torch.Tensor:
     return index.min(dim=1).values
 
 
+def rollout_first_episodes(env: EnvBase, policy, max_steps: int, keep: int) -> TensorDictBase:
+    """``env.rollout(max_steps, policy, break_when_any_done=False)`` (auto-reset, the same calls in
+    the same order), stopped at the step where the last of the first ``keep`` batched envs ends
+    its first episode: those episodes come out as the full rollout would give them, without the
+    steps nobody keeps. Returns ``[E, T]`` (``[T]`` for an unbatched env), ``T <= max_steps``."""
+    batch = num_batched_envs(env)
+    td = env.reset()
+    steps, ended = [], torch.zeros(batch, dtype=torch.bool)
+    for _ in range(max_steps):
+        td.update(policy(td))
+        step, td = env.step_and_maybe_reset(td)
+        steps.append(step)
+        ended |= step["next", "done"].reshape(batch)
+        if bool(ended[:keep].all()):
+            break
+    return torch.stack(steps, dim=len(env.batch_size))
+
+
 def run_rounds(
     env: EnvBase,
     planner,
@@ -105,7 +123,9 @@ def run_rounds(
 
     Round ``r`` seeds the envs with ``seed + 1000 r`` and torch (the planners' sampling noise)
     with the same number, and keeps the first episode of its first ``min(E, num_episodes - r E)``
-    envs, so a round's outcome does not depend on which process runs it or what ran before.
+    envs, so a round's outcome does not depend on which process runs it or what ran before. A
+    round stops once those episodes have ended (:func:`rollout_first_episodes`); ``seconds``
+    holds the decisions made until then.
     ``planner`` may be any policy: the denoising calls and replanning intervals are recorded
     when it writes ``("planner", "denoise_steps" | "replanned")``.
     """
@@ -122,13 +142,15 @@ def run_rounds(
         timed = TimedPolicy(planner, bar, batch)
         env.set_seed(seed + 1000 * r)
         torch.manual_seed(seed + 1000 * r)
-        td = env.rollout(max_steps, timed, break_when_any_done=False)
-        td = td.reshape(batch, -1)
+        keep = min(batch, num_episodes - r * batch)
+        td = rollout_first_episodes(env, timed, max_steps, keep).reshape(batch, -1)
+        if bar is not None:
+            bar.update(max_steps - td.shape[1])
         done = td["next", "done"].reshape(batch, -1)
         end = _first_episode(done)
         record = {"round": r, "returns": [], "lengths": [], "calls": [], "intervals": [], "criteria": [],
                   "seconds": timed.seconds, "batch": batch}
-        for e in range(min(batch, num_episodes - r * batch)):
+        for e in range(keep):
             n = int(end[e]) + 1
             ep = td[e, :n]
             record["returns"].append(float(ep["next", "episode_reward"][-1]))
@@ -260,8 +282,8 @@ def evaluate_planner(
 ) -> dict[str, Any]:
     """Roll ``planner`` out until ``num_episodes`` episodes (first episode of each env per round).
 
-    ``env`` may be batched (``SerialEnv``/``ParallelEnv`` of ``E`` envs): each round runs
-    ``max_steps`` steps on all of them and keeps each env's first episode. ``progress``: a
+    ``env`` may be batched (``SerialEnv``/``ParallelEnv`` of ``E`` envs): each round steps
+    all of them until each kept env's first episode ends (at most ``max_steps`` steps). ``progress``: a
     label for a tqdm bar over env steps (with decisions/s); ``None`` shows none.
 
     ``shard=(rank, world_size)`` inside a ``torch.distributed`` job (e.g. torchrun): this process

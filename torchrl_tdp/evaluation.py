@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,8 @@ def _first_episode(done: torch.Tensor) -> torch.Tensor:
     return index.min(dim=1).values
 
 
-def rollout_first_episodes(env: EnvBase, policy, max_steps: int, keep: int) -> TensorDictBase:
+def rollout_first_episodes(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictBase], max_steps: int,
+                           keep: int) -> TensorDictBase:
     """``env.rollout(max_steps, policy, break_when_any_done=False)`` (auto-reset, the same calls in
     the same order), stopped at the step where the last of the first ``keep`` batched envs ends
     its first episode: those episodes come out as the full rollout would give them, without the

@@ -51,7 +51,7 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     assert sorted(p.name for p in (run_dir / "actors").iterdir()) == ["step_12.pt", "step_9.pt"]
     bundle = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert bundle["step"] == 12 and bundle["algo"]["name"] == algo
-    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo in ("td3bc", "bc", "bc_nll"))
+    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo != "iql")
 
 
 def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, tmp_path):
@@ -121,7 +121,7 @@ def _built(*overrides):
     utils, cfg = _utils(), _cfg(*overrides)
     data = load_offline_data(cfg.dataset.spec)
     loc, scale = utils.observation_stats(data)
-    buffer = utils.make_replay_buffer(data, cfg.train.batch_size, loc, scale, utils.reward_scale(cfg, data))
+    buffer = utils.make_replay_buffer(data, cfg.train.batch_size, loc, scale, utils.reward_transform(cfg, data))
     env = utils.make_eval_env(data, 1, loc, scale)
     spec = env.action_spec_unbatched
     close_env(env)
@@ -154,18 +154,18 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
     utils = _utils()
     from torchrl_tdp.data import load_offline_data
 
-    cfg = _cfg("algo=iql")
+    cfg = _cfg("algo=iql", "algo.reward_multiplier=5.0", "algo.reward_bias=-1.0")
     data = load_offline_data(cfg.dataset.spec)
-    scale = utils.reward_scale(cfg, data)
+    scale, bias = utils.reward_transform(cfg, data)
     t = data.transitions
     returns = torch.zeros(int(t["episode"].max()) + 1).index_add_(0, t["episode"], t["next", "reward"].reshape(-1))
-    assert scale == pytest.approx(1000.0 / float(returns.max() - returns.min()))
+    assert scale == pytest.approx(5000.0 / float(returns.max() - returns.min())) and bias == -1.0
     loc, std = utils.observation_stats(data)
-    batch = utils.make_replay_buffer(data, 64, loc, std, scale).sample()
+    batch = utils.make_replay_buffer(data, 64, loc, std, (scale, bias)).sample()
     raw = t[batch["index"]]  # the stored transitions stay as loaded; the sample is transformed
     torch.testing.assert_close(batch["observation"], (raw["observation"] - loc) / std)
     torch.testing.assert_close(batch["next", "observation"], (raw["next", "observation"] - loc) / std)
-    torch.testing.assert_close(batch["next", "reward"], raw["next", "reward"] * scale)
+    torch.testing.assert_close(batch["next", "reward"], raw["next", "reward"] * scale + bias)
     torch.testing.assert_close(batch["action"], raw["action"])
 
 
@@ -187,8 +187,8 @@ def test_a_bc_loss_function_that_contradicts_the_algo_is_refused(algo, loss_func
         _utils().validate_config(_cfg(f"algo={algo}", f"algo.loss_function={loss_function}"))
 
 
-@pytest.mark.parametrize("overrides", [["algo=iql"], ["algo=cql"], ["algo=cql", "algo.penalty=per_state"],
-                                       ["algo=td3bc"]])
+@pytest.mark.parametrize("overrides", [["algo=iql"], ["algo=cql"], ["algo=cql", "algo.penalty=torchrl"],
+                                       ["algo=cql", "algo.with_lagrange=true"], ["algo=td3bc"]])
 def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hopper_data, overrides):
     """The recipe sums the loss terms into one backward (torchrl's recipes step each part after
     its own): that is only the same update if no term reaches another part's parameters, e.g.
@@ -203,7 +203,7 @@ def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hoppe
     critic = list(loss.qvalue_network_params.flatten_keys().values())
     if algo == "iql":
         critic += list(loss.value_network_params.flatten_keys().values())
-    if algo == "cql":  # a large Lagrange multiplier, where its term's reach into Q would show
+    if algo == "cql" and cfg.algo.with_lagrange:  # a large Lagrange multiplier, where its term's reach into Q would show
         with torch.no_grad():
             loss.log_alpha_prime.fill_(2.0)
         terms = {k: v for k, v in utils.loss_terms(cfg, loss, buffer.sample(), step).items() if k.startswith("loss_")}
@@ -219,7 +219,8 @@ def test_one_backward_of_the_summed_terms_trains_each_part_on_its_own_loss(hoppe
     for full, own in zip(grads(summed, critic), grads(critics_own, critic)):
         torch.testing.assert_close(full, own)  # Q by its TD loss and CQL's penalty only
     if algo == "cql":
-        for name in temperatures:
+        assert ("loss_alpha_prime" in terms) == cfg.algo.with_lagrange
+        for name in (t for t in temperatures if t in terms):
             param = loss.log_alpha if name == "loss_alpha" else loss.log_alpha_prime
             torch.testing.assert_close(grads(summed, [param])[0], grads(terms[name], [param])[0])
 
@@ -285,7 +286,7 @@ def test_the_per_state_cql_penalty_takes_each_states_log_sum_exp_over_all_its_sa
         "terminated": torch.zeros(batch, 1, dtype=torch.bool)}}, [batch])
     loss.q_loss(data)
     penalty_value, _ = loss.cql_loss(data)
-    per_state_gap = math.log(n * 2 ** 3 + n * math.exp(1.0) + n * math.exp(-2.0))
+    per_state_gap = cfg.algo.min_q_weight * math.log(n * 2 ** 3 + n * math.exp(1.0) + n * math.exp(-2.0))
     if penalty == "per_state":
         torch.testing.assert_close(data["cql_q1_loss"], torch.full((batch,), per_state_gap))
         torch.testing.assert_close(penalty_value, torch.tensor(2 * per_state_gap))

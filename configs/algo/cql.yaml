@@ -1,35 +1,55 @@
-# CQL (Kumar et al. 2020) with torchrl's own offline settings (pytorch/rl sota-implementations/cql/
-# offline_config.yaml, on Hopper): SAC with the conservative penalty min_q_weight 1.0 and a Lagrange
-# multiplier holding the CQL gap at 5.0, 10 random actions, entropy backup, lr 3e-4 for actor and
-# critic, 2x256 MLPs, batch 128, tau 0.005, the actor trained by behaviour cloning for the first
-# 40 % of the steps (policy_eval_start 40k of 100k). Published: 100k steps; 30k fit a 2-core CPU
-# (~9 steps/s on one thread). The CQL paper's own setting (alpha 5.0 fixed, 3x256, batch 256) fell
-# to 5.7 on Hopper medium within 10k steps, unstable along the way (REPRODUCTION.md claim 9).
-# torchrl's CQLLoss learns the Lagrange multiplier alpha' without weighting Q's penalty by it (its
-# loss_cql is min_q_weight x the penalty), so Q's penalty weight stays min_q_weight, as in torchrl's
-# recipe; the recipe keeps alpha''s term from training Q (sota-implementations/baselines/utils.py).
-# torchrl's penalty also differs from the paper's: its log-sum-exp runs over the 3 actions of each of
-# the num_random draws (uniform, pi(s), pi(s')), not over a state's 3 x num_random actions, and it
-# scores pi(s')'s actions by Q at s'; penalty=per_state is the paper's (utils.PerStateCQLLoss).
+# CQL (Kumar et al. 2020) at CORL's Gym-MuJoCo setting (tinkoff-ai/CORL algorithms/offline/cql.py and
+# configs/offline/cql/hopper/medium_v2.yaml), torchrl's CQLLoss with CORL's penalty (utils.PerStateCQLLoss).
+#
+# | hyperparameter            | ours                  | CORL hopper-medium-v2          | torchrl recipe (offline_config) |
+# |---------------------------|-----------------------|--------------------------------|---------------------------------|
+# | actor / critic MLPs       | 3x256 / 3x256, ReLU   | 3x256 / 3x256, ReLU            | 2x256 / 2x256                   |
+# | critic init               | orthogonal, gain sqrt2, output 1e-2 | the same         | torch default                   |
+# | actor init                | output xavier 1e-2, log-std bias -1 | the same (offset -1) | torch default                 |
+# | actor lr / critic lr      | 3e-5 / 3e-4           | 3e-5 / 3e-4                    | 3e-4 / 3e-4                     |
+# | entropy temperature lr    | 3e-5                  | 3e-5 (policy lr), auto-tuned   | 3e-4                            |
+# | batch, gamma, tau         | 256, 0.99, 5e-3       | 256, 0.99, 5e-3                | 256, 0.99, 5e-3                 |
+# | conservative weight       | 10, no Lagrange       | cql_alpha 10, cql_lagrange off | 1.0, Lagrange thresh 5          |
+# | penalty                   | per state, importance-sampled, 10 actions | the same   | CQLLoss's per draw            |
+# | entropy in the backup     | no (deterministic_backup) | no (backup_entropy false)  | yes                             |
+# | BC warm-up                | 0 steps               | bc_steps 0                     | policy_eval_start 40k           |
+# | states                    | standardized          | normalize true                 | raw                             |
+# | rewards                   | 5 x 1000 / (max - min return) r - 1 | normalize_reward true: the same (*) | raw       |
+# | training steps            | see `steps`           | 1M                             | 1M                              |
+#
+# (*) CORL's TrainConfig defines reward_scale / reward_bias twice; the second ("AntMaze hacks": 5.0, -1.0)
+# is the default in force, applied after the 1000 / (max - min) scaling. CORL's medium-replay config turns
+# reward normalization off (algo.reward_normalization=none there).
+# Deliberate differences: training length (this machine's budget; the learning curve in BENCHMARKS.md
+# says where it stops improving), and CORL's learnable log-std multiplier (fixed at 1 here: the
+# network's own output layer already scales it) and log-std clamp [-20, 2] (here a floor at e^-20 only).
 name: cql
 actor: tanh_normal
-hidden_sizes: [256, 256]
+hidden_sizes: [256, 256, 256]
+critic_hidden_sizes: null     # null: hidden_sizes
+init: corl                    # corl: CORL's initialization (above) | torch: torch's defaults
+actor_scale_mapping: exp      # the actor's std = exp(output): a log-std head, as CORL's
+actor_scale_lb: 2.0e-9        # e^-20, CORL's LOG_STD_MIN
+actor_log_std_offset: -1.0    # the log-std output's initial bias (CORL's log_std_offset), with init=corl
 steps: 30000
-batch_size: 128
-actor_lr: 3.0e-4
+batch_size: 256
+actor_lr: 3.0e-5
 critic_lr: 3.0e-4
+alpha_lr: 3.0e-5
 actor_cosine: false
 gamma: 0.99
 tau: 0.005
 loss_function: l2
-min_q_weight: 1.0
+min_q_weight: 10.0
 temperature: 1.0
 num_random: 10
-with_lagrange: true
+with_lagrange: false
 lagrange_thresh: 5.0
-penalty: torchrl          # torchrl: CQLLoss's penalty | per_state: the CQL paper's (utils.PerStateCQLLoss)
+penalty: per_state        # per_state: the CQL paper's and CORL's (utils.PerStateCQLLoss) | torchrl: CQLLoss's own
 max_q_backup: false
-deterministic_backup: false
-bc_steps: 12000          # actor trained by behaviour cloning (loss_actor_bc) for this many steps (40 % of the steps)
-reward_normalization: none
-normalize_observations: false
+deterministic_backup: true
+bc_steps: 0               # actor trained by behaviour cloning (loss_actor_bc) for this many steps
+reward_normalization: returns
+reward_multiplier: 5.0
+reward_bias: -1.0
+normalize_observations: true

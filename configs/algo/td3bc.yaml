@@ -4,6 +4,8 @@
 name: td3bc
 actor: deterministic
 hidden_sizes: [256, 256]
+critic_hidden_sizes: null     # null: hidden_sizes
+init: torch                   # torch: torch's default initialization | corl: CORL's (configs/algo/cql.yaml)
 steps: 50000
 batch_size: 256
 actor_lr: 3.0e-4
@@ -17,4 +19,6 @@ policy_noise: 0.2
 noise_clip: 0.5
 policy_update_delay: 2
 reward_normalization: none
+reward_multiplier: 1.0      # with reward_normalization=returns: r' = multiplier x 1000 / (max - min return) x r + bias
+reward_bias: 0.0
 normalize_observations: true

@@ -45,7 +45,7 @@ from utils import (  # noqa: E402
     make_replay_buffer,
     observation_stats,
     q_diagnostics,
-    reward_scale,
+    reward_transform,
     updates_targets,
     validate_config,
 )
@@ -80,10 +80,10 @@ def _train(cfg: DictConfig) -> dict:
     data = load_or_generate(cfg.dataset.spec, cfg.task, cfg.dataset.download)  # the task's own is made when missing
     fingerprint = data.fingerprint()
     obs_loc, obs_scale = observation_stats(data) if cfg.algo.normalize_observations else (None, None)
-    rew_scale = reward_scale(cfg, data)
-    buffer = make_replay_buffer(data, cfg.train.batch_size, obs_loc, obs_scale, rew_scale)
+    rew_scale, rew_bias = reward_transform(cfg, data)
+    buffer = make_replay_buffer(data, cfg.train.batch_size, obs_loc, obs_scale, (rew_scale, rew_bias))
     print(f"[baselines] {cfg.algo.name} on {data.dataset_id}: {data.transitions.numel()} transitions, "
-          f"reward scale {rew_scale:.4g}")
+          f"reward {rew_scale:.4g} r + {rew_bias:.4g}")
     probe = make_eval_env(data, 1, obs_loc, obs_scale)
     action_spec = probe.action_spec_unbatched
     check_dimensions({"obs_dim": data.obs_dim, "action_dim": data.action_dim},
@@ -121,7 +121,8 @@ def _train(cfg: DictConfig) -> dict:
 
     run_fields = {  # what every bundle of this run (checkpoint, kept actor) says of the run
         "config": OmegaConf.to_container(cfg, resolve=True), "obs_dim": data.obs_dim, "action_dim": data.action_dim,
-        "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale},
+        "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale,
+                        "reward_bias": rew_bias},
     }
 
     def checkpoint(at_step: int) -> None:

@@ -33,12 +33,16 @@ COMMON_RULES = {
     "train.eval_episodes": integer(1),
     "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "evaluate.checkpoints": integer(1),
     "evaluate.checkpoint_spacing": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
+    "algo.reward_multiplier": number(0, 1e6, low_open=True), "algo.reward_bias": number(-1e6, 1e6),
 }
+STOCHASTIC_ACTOR_RULES = {"algo.actor_scale_lb": number(0, 1e3, low_open=True),
+                          "algo.actor_log_std_offset": number(-20, 20)}
+SCALE_MAPPINGS = ("exp", "softplus", "biased_softplus_1.0")
 CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": number(0, 1, low_open=True),
                 "algo.tau": number(0, 1, low_open=True)}
 ALGO_RULES = {
     "iql": {**CRITIC_RULES, "algo.expectile": number(0, 1, low_open=True), "algo.temperature": number(0, 1e6, low_open=True)},
-    "cql": {**CRITIC_RULES, "algo.min_q_weight": number(0, 1e6), "algo.temperature": number(0, 1e6, low_open=True),
+    "cql": {**CRITIC_RULES, "algo.alpha_lr": number(0, 1, low_open=True), "algo.min_q_weight": number(0, 1e6), "algo.temperature": number(0, 1e6, low_open=True),
             "algo.num_random": integer(1), "algo.bc_steps": integer(0)},
     "td3bc": {**CRITIC_RULES, "algo.alpha": number(0, 1e6), "algo.policy_noise": number(0, 1e6),
               "algo.noise_clip": number(0, 1e6), "algo.policy_update_delay": integer(1)},
@@ -60,9 +64,20 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.algo.reward_normalization not in ("returns", "none"):
         raise ValueError(f"config algo.reward_normalization={cfg.algo.reward_normalization!r} is invalid: "
                          "expected returns or none")
-    hidden = list(cfg.algo.hidden_sizes)
-    if not hidden or not all(integer(1)[0](h) for h in hidden):
-        raise ValueError(f"config algo.hidden_sizes={hidden!r} is invalid: expected a list of integers >= 1")
+    for key in ("hidden_sizes", "critic_hidden_sizes"):
+        hidden = cfg.algo[key]
+        if (key == "hidden_sizes" or hidden is not None) and (
+                not hidden or not all(integer(1)[0](h) for h in hidden)):
+            raise ValueError(f"config algo.{key}={hidden!r} is invalid: expected a list of integers >= 1"
+                             + (" or null (hidden_sizes)" if key == "critic_hidden_sizes" else ""))
+    if cfg.algo.init not in ("torch", "corl"):
+        raise ValueError(f"config algo.init={cfg.algo.init!r} is invalid: expected torch (torch's default "
+                         "initialization) or corl (CORL's)")
+    if cfg.algo.actor == "tanh_normal":
+        if cfg.algo.actor_scale_mapping not in SCALE_MAPPINGS:
+            raise ValueError(f"config algo.actor_scale_mapping={cfg.algo.actor_scale_mapping!r} is invalid: "
+                             f"expected one of {SCALE_MAPPINGS}")
+        check_rules(cfg, STOCHASTIC_ACTOR_RULES)
     if (cfg.algo.name == "bc_nll") != (cfg.algo.loss_function is None):
         raise ValueError(f"config algo.loss_function={cfg.algo.loss_function!r} is invalid for {cfg.algo.name}: "
                          + ("bc_nll's loss is the actor's -log pi(a|s) (null)" if cfg.algo.name == "bc_nll"
@@ -89,28 +104,33 @@ def observation_stats(data: OfflineData) -> tuple[torch.Tensor, torch.Tensor]:
     return obs.mean(0), obs.std(0).clamp_min(1e-3)
 
 
-def reward_scale(cfg: DictConfig, data: OfflineData) -> float:
-    """IQL's locomotion reward scale ``1000 / (max - min episode return)``; 1 without it."""
+def reward_transform(cfg: DictConfig, data: OfflineData) -> tuple[float, float]:
+    """The training reward's ``(scale, bias)``: ``r' = scale r + bias``. ``returns`` normalization
+    scales by ``1000 / (max - min episode return)`` (IQL's and CORL's locomotion setting), then by
+    ``algo.reward_multiplier``; ``algo.reward_bias`` is added last. ``(1, 0)`` without it."""
     if cfg.algo.reward_normalization == "none":
-        return 1.0
+        return 1.0, 0.0
     returns = data.episode_returns()
     spread = float(returns.max() - returns.min())
     if not spread > 0:
         raise ValueError(f"dataset {data.dataset_id}: every episode has the same return, reward_normalization=returns "
                          "cannot scale by their spread (use algo.reward_normalization=none)")
-    return 1000.0 / spread
+    return 1000.0 / spread * cfg.algo.reward_multiplier, float(cfg.algo.reward_bias)
 
 
 def make_replay_buffer(data: OfflineData, batch_size: int, obs_loc: torch.Tensor | None,
-                       obs_scale: torch.Tensor | None, rew_scale: float) -> TensorDictReplayBuffer:
+                       obs_scale: torch.Tensor | None, reward: tuple[float, float]) -> TensorDictReplayBuffer:
     """Every transition in a ``LazyTensorStorage``, sampled uniformly; observations standardized
-    and rewards scaled at sampling by torchrl transforms (the stored data stay as loaded)."""
+    and rewards mapped to ``scale r + bias`` (``reward``) at sampling by torchrl transforms (the
+    stored data stay as loaded)."""
     transforms = []
     if obs_loc is not None:
         transforms.append(ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation", ("next", "observation")],
                                           standard_normal=True))
-    if rew_scale != 1.0:
-        transforms.append(RewardScaling(loc=0.0, scale=rew_scale, in_keys=[("next", "reward")], standard_normal=False))
+    rew_scale, rew_bias = reward
+    if (rew_scale, rew_bias) != (1.0, 0.0):
+        transforms.append(RewardScaling(loc=rew_bias, scale=rew_scale, in_keys=[("next", "reward")],
+                                        standard_normal=False))
     transitions = data.transitions.exclude("episode", "step")
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.numel()), sampler=RandomSampler(),
                                     batch_size=batch_size, transform=Compose(*transforms) if transforms else None)
@@ -144,8 +164,15 @@ def make_actor(cfg: DictConfig, obs_dim: int, action_spec) -> TensorDictModule:
             TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
             TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
         )
-    net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=nn.ReLU),
-                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=0.1))
+    mlp = MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=nn.ReLU)
+    if cfg.algo.init == "corl":  # CORL's TanhGaussianPolicy: last layer xavier-uniform at gain 1e-2, log-std offset -1
+        last = mlp[-1]
+        nn.init.xavier_uniform_(last.weight, gain=1e-2)
+        nn.init.zeros_(last.bias)
+        with torch.no_grad():
+            last.bias[act_dim:] = cfg.algo.actor_log_std_offset
+    net = nn.Sequential(mlp, NormalParamExtractor(scale_mapping=cfg.algo.actor_scale_mapping,
+                                                  scale_lb=cfg.algo.actor_scale_lb))
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
@@ -155,17 +182,28 @@ def make_actor(cfg: DictConfig, obs_dim: int, action_spec) -> TensorDictModule:
 
 
 def make_models(cfg: DictConfig, obs_dim: int, action_spec) -> nn.ModuleDict:
-    """The actor and, for the value-based methods, a Q network (and IQL's state-value network)."""
+    """The actor and, for the value-based methods, a Q network (and IQL's state-value network),
+    of ``algo.critic_hidden_sizes``; ``algo.init=corl`` initializes the critics as CORL does."""
     act_dim = action_spec.shape[-1]
-    hidden = list(cfg.algo.hidden_sizes)
+    hidden = list(cfg.algo.critic_hidden_sizes or cfg.algo.hidden_sizes)
     models = nn.ModuleDict({"actor": make_actor(cfg, obs_dim, action_spec)})
     if cfg.algo.name not in BC_ALGOS:
-        models["qvalue"] = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=hidden,
-                                             activation_class=nn.ReLU), in_keys=["observation", "action"])
+        models["qvalue"] = ValueOperator(critic_mlp(cfg, obs_dim + act_dim, hidden), in_keys=["observation", "action"])
     if cfg.algo.name == "iql":
-        models["value"] = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=hidden,
-                                            activation_class=nn.ReLU), in_keys=["observation"])
+        models["value"] = ValueOperator(critic_mlp(cfg, obs_dim, hidden), in_keys=["observation"])
     return models
+
+
+def critic_mlp(cfg: DictConfig, in_features: int, hidden: list[int]) -> MLP:
+    """``[*, in_features] -> [*, 1]`` ReLU MLP. ``algo.init=corl``: CORL's critic initialization
+    (orthogonal hidden layers at gain sqrt(2), the output layer orthogonal at gain 1e-2, zero biases)."""
+    mlp = MLP(in_features=in_features, out_features=1, num_cells=hidden, activation_class=nn.ReLU)
+    if cfg.algo.init == "corl":
+        layers = [m for m in mlp.modules() if isinstance(m, nn.Linear)]
+        for layer in layers:
+            nn.init.orthogonal_(layer.weight, gain=1e-2 if layer is layers[-1] else math.sqrt(2))
+            nn.init.zeros_(layer.bias)
+    return mlp
 
 
 class PerStateCQLLoss(CQLLoss):
@@ -226,7 +264,7 @@ def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[Loss
 
 def make_optimizers(cfg: DictConfig, loss: LossModule) -> dict[str, torch.optim.Optimizer]:
     """One Adam per trained part: ``actor`` (lr ``algo.actor_lr``), ``critic`` (Q and value
-    networks, ``algo.critic_lr``) and CQL's entropy temperature ``alpha``."""
+    networks, ``algo.critic_lr``) and CQL's entropy temperature ``alpha`` (``algo.alpha_lr``)."""
     parts = {"actor": list(loss.actor_network_params.flatten_keys().values())}
     if cfg.algo.name not in BC_ALGOS:
         critic = list(loss.qvalue_network_params.flatten_keys().values())
@@ -235,7 +273,7 @@ def make_optimizers(cfg: DictConfig, loss: LossModule) -> dict[str, torch.optim.
         parts["critic"] = critic
     if cfg.algo.name == "cql":
         parts["alpha"] = [loss.log_alpha] + ([loss.log_alpha_prime] if cfg.algo.with_lagrange else [])
-    lrs = {"actor": cfg.algo.actor_lr, "critic": cfg.algo.get("critic_lr"), "alpha": cfg.algo.get("critic_lr")}
+    lrs = {"actor": cfg.algo.actor_lr, "critic": cfg.algo.get("critic_lr"), "alpha": cfg.algo.get("alpha_lr")}
     return {name: torch.optim.Adam(params, lr=lrs[name]) for name, params in parts.items()}
 
 

@@ -4,6 +4,7 @@
 defaults:
   - task: hopper_medium
   - algo: iql
+  - optional algo_task: ${algo}_${task}   # a reference's per-dataset settings (configs/algo_task/<algo>_<task>.yaml)
   - _self_
 
 seed: 0

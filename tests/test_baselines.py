@@ -51,7 +51,7 @@ def test_each_algo_trains_checkpoints_and_evaluates(hopper_data, tmp_path, algo)
     assert sorted(p.name for p in (run_dir / "actors").iterdir()) == ["step_12.pt", "step_9.pt"]
     bundle = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert bundle["step"] == 12 and bundle["algo"]["name"] == algo
-    assert (bundle["normalizers"]["observation"]["loc"] is not None) == (algo != "iql")
+    assert bundle["normalizers"]["observation"]["loc"] is not None  # every reference standardizes states
 
 
 def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, tmp_path):
@@ -170,7 +170,9 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
 
 
 @pytest.mark.parametrize("override, message", [
-    ("algo.expectile=1.5", "algo.expectile"), ("algo.actor=deterministic", "algo.actor"),
+    ("algo.expectile=1.5", "algo.expectile"), ("algo=cql algo.actor=deterministic", "algo.actor"),
+    ("algo.init=xavier", "algo.init"), ("algo.critic_hidden_sizes=[0]", "algo.critic_hidden_sizes"),
+    ("algo=cql algo.alpha_lr=0", "algo.alpha_lr"), ("algo.reward_multiplier=0", "algo.reward_multiplier"),
     ("algo.hidden_sizes=[]", "algo.hidden_sizes"), ("train.steps=0", "train.steps"),
     ("algo.reward_normalization=max", "reward_normalization"), ("evaluate.checkpoints=0", "evaluate.checkpoints"),
     ("evaluate.checkpoints=21", "reach back past step 0"), ("algo=cql algo.penalty=paper", "algo.penalty"),
@@ -292,3 +294,45 @@ def test_the_per_state_cql_penalty_takes_each_states_log_sum_exp_over_all_its_sa
         torch.testing.assert_close(penalty_value, torch.tensor(2 * per_state_gap))
     else:
         assert abs(float(penalty_value) - 2 * per_state_gap) > 1.0
+
+
+def test_hydra_picks_a_references_per_dataset_settings():
+    """configs/algo_task/<algo>_<task>.yaml: CORL's IQL is deterministic on Hopper medium, stochastic on
+    Walker2d; CORL's CQL scales rewards on Hopper medium only."""
+    assert _cfg("algo=iql", "task=hopper_medium").algo.actor == "deterministic"
+    assert _cfg("algo=iql", "task=hopper_medium").algo.tau == 0.001
+    assert _cfg("algo=iql", "task=walker2d_medium").algo.actor == "tanh_normal"
+    assert _cfg("algo=iql", "task=hopper_medium_expert").algo.expectile == 0.5
+    hopper, replay = (_cfg("algo=cql", f"task={t}").algo for t in ("hopper_medium", "hopper_medium_replay"))
+    assert (hopper.reward_normalization, hopper.reward_multiplier, hopper.reward_bias) == ("returns", 5.0, -1.0)
+    assert replay.reward_normalization == "none"
+
+
+def test_the_deterministic_iql_actor_regresses_the_data_action_weighted_by_its_clipped_advantage(hopper_data):
+    utils, cfg, buffer, _, loss, _ = _built("algo=iql", "algo.hidden_sizes=[16,16]", "train.batch_size=32")
+    assert isinstance(loss, utils.DeterministicIQLLoss)
+    batch = buffer.sample()
+    actor_loss, _ = loss.actor_loss(batch.clone())
+    with torch.no_grad():
+        action = loss.actor_network(batch.select("observation").clone())["action"]
+        qs = []
+        for i in range(2):
+            with loss.target_qvalue_network_params[i].to_module(loss.qvalue_network):
+                qs.append(loss.qvalue_network(batch.select("observation", "action").clone())["state_action_value"])
+        value = loss.value_network(batch.select("observation").clone())["state_value"]
+    weight = torch.exp((torch.stack(qs).min(0).values - value).squeeze(-1) * cfg.algo.temperature).clamp_max(100)
+    expected = (weight * (action - batch["action"]).pow(2).sum(-1)).mean()
+    torch.testing.assert_close(actor_loss, expected)
+    actor_loss.backward()
+    assert all(p.grad is None for p in loss.qvalue_network_params.values(True, True))  # the actor's loss only
+
+
+def test_corl_initialization_is_orthogonal_with_a_small_output_layer(hopper_data):
+    utils, cfg, _, models, _, _ = _built("algo=cql")
+    linears = [m for m in models["qvalue"].modules() if isinstance(m, torch.nn.Linear)]
+    assert [layer.out_features for layer in linears] == [256, 256, 256, 1]
+    hidden = linears[1].weight  # square: W W^T = gain^2 I
+    torch.testing.assert_close(hidden @ hidden.T, 2.0 * torch.eye(256), atol=1e-4, rtol=0)
+    assert float(linears[-1].weight.norm()) == pytest.approx(1e-2, rel=1e-4)  # a unit row at gain 1e-2
+    actor_out = [m for m in models["actor"].modules() if isinstance(m, torch.nn.Linear)][-1]
+    assert torch.all(actor_out.bias[3:] == cfg.algo.actor_log_std_offset) and torch.all(actor_out.bias[:3] == 0)

@@ -1,5 +1,7 @@
 # CQL (Kumar et al. 2020) at CORL's Gym-MuJoCo setting (tinkoff-ai/CORL algorithms/offline/cql.py and
-# configs/offline/cql/hopper/medium_v2.yaml), torchrl's CQLLoss with CORL's penalty (utils.PerStateCQLLoss).
+# configs/offline/cql/<env>/<dataset>_v2.yaml, at CORL commit 6afec90), torchrl's CQLLoss with CORL's
+# penalty (utils.PerStateCQLLoss). CORL's configs differ between datasets in one key, normalize_reward:
+# on for hopper-medium only (configs/algo_task/cql_hopper_medium.yaml, picked by hydra for algo x task).
 #
 # | hyperparameter            | ours                  | CORL hopper-medium-v2          | torchrl recipe (offline_config) |
 # |---------------------------|-----------------------|--------------------------------|---------------------------------|
@@ -14,12 +16,11 @@
 # | entropy in the backup     | no (deterministic_backup) | no (backup_entropy false)  | yes                             |
 # | BC warm-up                | 0 steps               | bc_steps 0                     | policy_eval_start 40k           |
 # | states                    | standardized          | normalize true                 | raw                             |
-# | rewards                   | 5 x 1000 / (max - min return) r - 1 | normalize_reward true: the same (*) | raw       |
+# | rewards                   | raw (Hopper M: 5 x 1000 / (max - min return) r - 1) | the same (*)  | raw             |
 # | training steps            | see `steps`           | 1M                             | 1M                              |
 #
 # (*) CORL's TrainConfig defines reward_scale / reward_bias twice; the second ("AntMaze hacks": 5.0, -1.0)
-# is the default in force, applied after the 1000 / (max - min) scaling. CORL's medium-replay config turns
-# reward normalization off (algo.reward_normalization=none there).
+# is the default in force, applied after the 1000 / (max - min) scaling where normalize_reward is on.
 # Deliberate differences: training length (this machine's budget; the learning curve in BENCHMARKS.md
 # says where it stops improving), and CORL's learnable log-std multiplier (fixed at 1 here: the
 # network's own output layer already scales it) and log-std clamp [-20, 2] (here a floor at e^-20 only).
@@ -49,7 +50,7 @@ penalty: per_state        # per_state: the CQL paper's and CORL's (utils.PerStat
 max_q_backup: false
 deterministic_backup: true
 bc_steps: 0               # actor trained by behaviour cloning (loss_actor_bc) for this many steps
-reward_normalization: returns
-reward_multiplier: 5.0
-reward_bias: -1.0
+reward_normalization: none    # returns: r' = multiplier x 1000 / (max - min return) x r + bias | none
+reward_multiplier: 1.0
+reward_bias: 0.0
 normalize_observations: true

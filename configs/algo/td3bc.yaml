@@ -1,6 +1,20 @@
-# TD3+BC (Fujimoto & Gu 2021): alpha 2.5, policy noise 0.2 clipped at 0.5, actor and targets
-# updated every 2 critic steps, lr 3e-4, tau 0.005, 256x256 MLPs, batch 256, states normalized
-# with the dataset's mean and std. Published: 1M steps; the default 50k fits a 2-core CPU.
+# TD3+BC (Fujimoto & Gu 2021) at CORL's Gym-MuJoCo setting (tinkoff-ai/CORL algorithms/offline/td3_bc.py and
+# configs/offline/td3_bc/<env>/<dataset>_v2.yaml, the same on every locomotion dataset, at CORL commit 6afec90),
+# torchrl's TD3BCLoss.
+#
+# | hyperparameter            | ours                  | CORL                                  |
+# |---------------------------|-----------------------|---------------------------------------|
+# | actor / critic MLPs       | 2x256 / 2x256 ReLU    | 2x256 / 2x256 ReLU                    |
+# | lr actor / critic         | 3e-4 / 3e-4           | 3e-4 / 3e-4                           |
+# | alpha (BC weight)         | 2.5                   | 2.5                                   |
+# | target policy noise, clip | 0.2, 0.5              | 0.2, 0.5                              |
+# | actor and target delay    | 2                     | policy_freq 2                         |
+# | batch, gamma, tau         | 256, 0.99, 0.005      | 256, 0.99, 0.005                      |
+# | states / rewards          | standardized / raw    | normalize true / normalize_reward false |
+# | training steps            | see `steps`           | 1M                                    |
+#
+# Deliberate difference: training length (this machine's budget; the learning curve in BENCHMARKS.md says
+# where it stops improving).
 name: td3bc
 actor: deterministic
 hidden_sizes: [256, 256]

@@ -23,8 +23,8 @@ from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.runs import check_rules, integer, number
 
 ALGOS = ("iql", "cql", "td3bc", "bc", "bc_nll")
-ACTORS = {"iql": "tanh_normal", "cql": "tanh_normal", "td3bc": "deterministic", "bc": "deterministic",
-          "bc_nll": "tanh_normal"}
+ACTORS = {"iql": ("tanh_normal", "deterministic"), "cql": ("tanh_normal",), "td3bc": ("deterministic",),
+          "bc": ("deterministic",), "bc_nll": ("tanh_normal",)}  # the actors each method trains
 BC_ALGOS = ("bc", "bc_nll")  # actor only: torchrl's BCLoss, by mean squared error / by likelihood
 
 COMMON_RULES = {
@@ -55,9 +55,9 @@ def validate_config(cfg: DictConfig) -> None:
     """Refuse an unknown algo, a mismatched actor or out-of-range settings before any work."""
     if cfg.algo.name not in ALGOS:
         raise ValueError(f"config algo.name={cfg.algo.name!r} is invalid: expected one of {ALGOS}")
-    if cfg.algo.actor != ACTORS[cfg.algo.name]:
+    if cfg.algo.actor not in ACTORS[cfg.algo.name]:
         raise ValueError(f"config algo.actor={cfg.algo.actor!r} is invalid for {cfg.algo.name}: "
-                         f"it trains a {ACTORS[cfg.algo.name]} actor")
+                         f"it trains a {' or a '.join(ACTORS[cfg.algo.name])} actor")
     if cfg.algo.name == "cql" and cfg.algo.penalty not in ("torchrl", "per_state"):
         raise ValueError(f"config algo.penalty={cfg.algo.penalty!r} is invalid: expected torchrl (CQLLoss's own "
                          "penalty) or per_state (the CQL paper's log-sum-exp over each state's sampled actions)")
@@ -155,7 +155,7 @@ def make_eval_env(data: OfflineData, num_envs: int, obs_loc: torch.Tensor | None
 
 def make_actor(cfg: DictConfig, obs_dim: int, action_spec) -> TensorDictModule:
     """``observation -> action``: a TanhNormal policy (IQL, CQL, bc_nll; evaluated at the tanh of its
-    Normal's mean) or a deterministic tanh MLP scaled to the action bounds (TD3+BC, BC)."""
+    Normal's mean) or a deterministic tanh MLP scaled to the action bounds (TD3+BC, BC, IQL on Hopper)."""
     act_dim = action_spec.shape[-1]
     hidden = list(cfg.algo.hidden_sizes)
     if cfg.algo.actor == "deterministic":
@@ -240,6 +240,31 @@ class PerStateCQLLoss(CQLLoss):
         return self._reduce_loss(gaps.sum(0), tensordict=tensordict), {}
 
 
+class DeterministicIQLLoss(IQLLoss):
+    """torchrl's ``IQLLoss`` with a deterministic actor, as CORL's IQL runs Hopper
+    (``iql_deterministic``): the actor regresses the data action weighted by the clipped
+    exponentiated advantage, ``min(exp(temperature (min_j Q'_j(s, a) - V(s))), 100) ||pi(s) - a||^2``
+    per transition ``[B]``; the Q and value losses are ``IQLLoss``'s. The tensordict's
+    ``log_prob`` holds ``-||pi(s) - a||^2`` (a unit Gaussian's log-density up to its constant),
+    so ``IQLLoss.forward``'s entropy entry reads its negation."""
+
+    def actor_loss(self, tensordict: TensorDict) -> tuple[torch.Tensor, dict]:
+        keys = self.tensor_keys
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            action = self.actor_network(tensordict.select(*self.actor_network.in_keys, strict=False).copy())[keys.action]
+        with torch.no_grad():
+            td_q = self._vmap_qvalue_networkN0(tensordict.select(*self.qvalue_network.in_keys, strict=False),
+                                                self.target_qvalue_network_params)
+            min_q = td_q.get(keys.state_action_value).min(0)[0].squeeze(-1)
+            td_v = tensordict.select(*self.value_network.in_keys, strict=False).detach()
+            with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
+                self.value_network(td_v)
+            weight = torch.exp((min_q - td_v.get(keys.value).squeeze(-1)) * self.temperature).clamp_max(100)
+        squared_error = (action - tensordict.get(keys.action)).pow(2).sum(-1)
+        tensordict.set(keys.log_prob, -squared_error.detach())
+        return self._reduce_loss(weight * squared_error, tensordict=tensordict), {}
+
+
 def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[LossModule, SoftUpdate | None]:
     """torchrl's loss for ``cfg.algo`` and its target-network updater (none for BC). BCLoss without
     a loss function (bc_nll) takes the negative log-likelihood of the stochastic actor."""
@@ -247,7 +272,8 @@ def make_loss(cfg: DictConfig, models: nn.ModuleDict, action_spec) -> tuple[Loss
     if a.name in BC_ALGOS:
         return BCLoss(models["actor"], loss_function=a.loss_function), None
     if a.name == "iql":
-        loss = IQLLoss(models["actor"], models["qvalue"], models["value"], loss_function=a.loss_function,
+        loss_class = DeterministicIQLLoss if a.actor == "deterministic" else IQLLoss
+        loss = loss_class(models["actor"], models["qvalue"], models["value"], loss_function=a.loss_function,
                        temperature=a.temperature, expectile=a.expectile)
     elif a.name == "cql":
         loss_class = {"torchrl": CQLLoss, "per_state": PerStateCQLLoss}[a.penalty]
@@ -278,10 +304,11 @@ def make_optimizers(cfg: DictConfig, loss: LossModule) -> dict[str, torch.optim.
 
 
 def make_actor_schedule(cfg: DictConfig, optimizer: torch.optim.Optimizer):
-    """IQL's cosine decay of the actor's learning rate over ``train.steps`` (``None`` without it)."""
+    """IQL's cosine decay of the actor's learning rate over ``algo.actor_cosine_steps`` (null:
+    ``train.steps``); ``None`` without it."""
     if not cfg.algo.actor_cosine:
         return None
-    return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=cfg.train.steps)
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=cfg.algo.actor_cosine_steps or cfg.train.steps)
 
 
 def loss_terms(cfg: DictConfig, loss: LossModule, batch: TensorDict, step: int) -> dict[str, torch.Tensor]:

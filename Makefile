@@ -2,7 +2,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup test
+.PHONY: setup test core-install
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +16,10 @@ setup: $(VENV)/.installed
 
 test: setup
 	$(PY) -m pytest tests
+
+# the wheel with its core dependencies only, in a fresh venv: tdp-evaluate runs, tdp-generate names its extras
+core-install:
+	bash .ci/core_install.sh
 
 # datasets made here live in the repo's .minari/ unless MINARI_DATASETS_PATH says otherwise
 export MINARI_DATASETS_PATH ?= $(CURDIR)/.minari

@@ -82,6 +82,32 @@ def test_segments_shape_and_mask_at_episode_ends():
     assert bool(((x[:, 0] < 100)).any())
 
 
+def _toy_transitions(lengths, reward=1.0):
+    steps = _toy_steps(lengths)
+    n = steps.numel()
+    return TensorDict({"observation": torch.randn(n, 2), "action": torch.rand(n, 1), "episode": steps["episode"],
+                       "next": {"reward": torch.full((n, 1), reward), "terminated": torch.zeros(n, 1, dtype=torch.bool)}},
+                      [n])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"horizon": 0, "batch_size": 4}, "horizon must be an integer >= 1"),
+    ({"horizon": 4, "batch_size": 0}, "batch_size must be an integer >= 1"),
+    ({"horizon": 11, "batch_size": 4}, "longer than every episode .* longest has 10 steps"),
+])
+def test_segment_dataset_refuses_sizes_that_give_empty_or_padded_batches(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SegmentDataset(_toy_transitions([3, 10, 6]), **kwargs)
+    assert SegmentDataset(_toy_transitions([3, 10, 6]), horizon=10, batch_size=2).sample().shape == (2, 10)
+
+
+def test_segment_dataset_refuses_a_non_finite_reward_at_construction():
+    data = _toy_transitions([3, 10, 6])
+    data["next", "reward"][5] = float("nan")
+    with pytest.raises(ValueError, match="1 non-finite values .first at step 5, episode 1"):
+        SegmentDataset(data, horizon=4, batch_size=2)
+
+
 def test_normalizers_invert_exactly():
     data = torch.randn(500, 4, dtype=torch.float64).float() * torch.tensor([1.0, 10.0, 0.1, 0.0]) + 3
     for kind in ("gaussian", "limits"):

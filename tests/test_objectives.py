@@ -192,3 +192,10 @@ def test_empty_and_all_padding_batches_are_refused():
         loss(padding)
     with pytest.raises(ValueError, match="empty"):
         loss(td[:0])
+
+
+def test_the_inverse_dynamics_loss_refuses_an_empty_batch_as_the_other_losses_do():
+    loss = InverseDynamicsLoss(InverseDynamics(3, 2, hidden_dim=8), obs_dim=3, action_dim=2)
+    empty = TensorDict({"observation": torch.zeros(0, 4, 3), "action": torch.zeros(0, 4, 2)}, [0, 4])
+    with pytest.raises(ValueError, match="the batch is empty"):
+        loss(empty)

@@ -2,6 +2,7 @@
 import copy
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -220,7 +221,7 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
         actions.append(planner(td)["action"])
     torch.testing.assert_close(actions[0], actions[1])  # the zoo keeps the EMA weights the original acts with
     # tdp-evaluate runs the zoo model's cell without the recipes: the same episodes as the cell
-    from torchrl_tdp.cli import evaluate as tdp_evaluate
+    from torchrl_tdp.cli import evaluate_model as tdp_evaluate
 
     again = tdp_evaluate(["hopper_medium-cpu-s0", "--cell", "tdp", "--zoo", str(zoo_dir), "--episodes", "2",
                           "--num-envs", "2", "--max-steps", "12"])
@@ -256,24 +257,30 @@ def _check_zoo_export(protocol, zoo_dir, tdp):
         zoo_checkpoint("hopper_medium-cpu-s0", zoo_dir)
 
 
-def test_a_killed_cell_leaves_no_result_and_a_stale_lock_is_taken_over(protocol, hopper_data):
+def test_a_lock_file_no_process_holds_is_taken_whatever_pid_it_names(protocol, hopper_data):
+    import os
+
     cell = harness.table_cells(protocol, "table1")[0]  # the dataset row: no subprocess
     lock = cell.path.with_name(cell.path.name + ".lock")
     lock.parent.mkdir(parents=True)
-    lock.write_text("999999999")  # a process that no longer exists
+    lock.write_text(str(os.getppid()))  # a live but unrelated process's pid, left by a killed run
     assert harness.Runner(protocol).run([cell]) == (1, 0, 0)
-    assert not lock.exists() and json.loads(cell.path.read_text())["result"]["episodes"] >= 1
+    assert json.loads(cell.path.read_text())["result"]["episodes"] >= 1
 
 
 def test_a_cell_another_live_process_holds_is_skipped(protocol):
-    import os
-
     cell = harness.table_cells(protocol, "table1")[0]
     lock = cell.path.with_name(cell.path.name + ".lock")
     lock.parent.mkdir(parents=True)
-    lock.write_text(str(os.getppid()))
-    assert harness.Runner(protocol).run([cell]) == (0, 1, 0)
-    assert not cell.path.exists() and lock.exists()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from filelock import FileLock; "
+                               f"held = FileLock({str(lock)!r}); held.acquire(); print('held', flush=True); sys.stdin.read()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert harness.Runner(protocol).run([cell]) == (0, 1, 0)
+        assert not cell.path.exists()
+    finally:
+        holder.communicate("")
 
 
 def test_paired_differences_pool_seeds_on_shared_episodes():

@@ -16,7 +16,7 @@ import demo as demo_recipe  # noqa: E402
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
-from utils import RunLock, make_eval_env, make_optimizer, make_planners, model_config  # noqa: E402
+from utils import FolderLock, make_eval_env, make_optimizer, make_planners, model_config  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
@@ -133,6 +133,10 @@ def test_bad_checkpoints_and_config_keys(maze_data, tmp_path):
     cfg = config(tmp_path / "run", f"evaluate.checkpoint={tmp_path / 'hopper.pt'}")
     with pytest.raises(ValueError, match="observations of size 6 and actions of size 2.*Hopper-v5 has observations of size 11"):
         evaluate_recipe.evaluate(cfg)
+    # a model evaluated under another task (whose threshold would replace the model's) is refused
+    with pytest.raises(ValueError, match="was trained on .* but task=hopper_medium names"):
+        evaluate_recipe.evaluate(OmegaConf.merge(cfg, {"task": {"name": "hopper_medium"},
+                                                       "dataset": {"spec": "minari:tdp/hopper/medium-v0"}}))
     # a checkpoint from another model config is not resumed into
     with pytest.raises(ValueError, match="model config"):
         train_recipe.train(config(tmp_path / "run", "train.steps=4", "profile.dim=16"))
@@ -183,6 +187,20 @@ def test_a_killed_evaluation_resumes_at_its_first_unfinished_round(maze_data, tm
     (rounds / "round_1.json").unlink()
     again = evaluate_recipe.evaluate(cfg)["tdp"]
     assert again["returns"] == [-1.0, -2.0, *first["returns"][2:]]  # round 1 run again gives what it gave
+    out = Path(cfg.evaluate.out_dir)
+    for plot in ("returns.png", "plans.png"):
+        (out / plot).unlink()
+    (rounds / "round_1.json").write_text("")  # a 0-byte round (a full disk) is run again, not a JSONDecodeError
+    assert evaluate_recipe.evaluate(cfg)["tdp"]["returns"] == again["returns"]
+    assert evaluate_recipe.evaluate(cfg)["tdp"]["returns"] == again["returns"]  # every round read back: reported
+    assert (out / "returns.png").exists() and (out / "plans.png").exists()  # and replotted from the kept episode
+    # another planner into the same out_dir adds its result to results.json; the earlier one stays
+    evaluate_recipe.evaluate(config(tmp_path, "train.steps=2", *rounds2, "evaluate.planners=[unguided]"))
+    assert set(json.loads((out / "results.json").read_text())["results"]) == {"tdp", "unguided"}
+    assert "| tdp |" in (out / "table.md").read_text()
+    with FolderLock(out, "evaluation"):  # a second evaluation into a folder one is writing is refused at once
+        with pytest.raises(RuntimeError, match="in use by another evaluation"):
+            evaluate_recipe.evaluate(cfg)
     # rounds of other settings are not read: another planner setting, or resume switched off
     for change in ("evaluate.resume=false", "planners.tdp.top_m=1"):  # the marked round is still on disk for both
         other = evaluate_recipe.evaluate(config(tmp_path, "train.steps=2", *rounds2, change))["tdp"]
@@ -308,14 +326,14 @@ def test_misspelled_dataset_is_not_replaced_by_the_tasks_generator(maze_data, tm
 
 
 def test_a_second_run_into_one_run_dir_is_refused(tmp_path):
-    with RunLock(tmp_path):
-        with pytest.raises(RuntimeError, match="in use by another run"):
-            with RunLock(tmp_path):
+    with FolderLock(tmp_path, "training run"):
+        with pytest.raises(RuntimeError, match="in use by another training run"):
+            with FolderLock(tmp_path, "training run"):
                 pass
-    (tmp_path / ".lock").write_text("999999999")  # a dead process's lock is stale
-    with RunLock(tmp_path):
-        assert (tmp_path / ".lock").read_text() == str(os.getpid())
-    assert not (tmp_path / ".lock").exists()
+    (tmp_path / ".lock").write_text(str(os.getppid()))  # a live, unrelated pid left in the file: not a holder
+    with FolderLock(tmp_path):
+        assert FolderLock.is_held(tmp_path)
+    assert not FolderLock.is_held(tmp_path)
 
 
 def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
@@ -513,3 +531,12 @@ def test_the_train_step_benchmark_times_each_adamw_on_the_recipes_training_step(
     out = train_step.main(["--task", "pointmaze_umaze", "--rounds", "1", "--steps", "1"])
     assert set(out) == {"per-tensor", "foreach", "fused"} and out["per-tensor"]["ratio"] == 1.0
     assert all(row["steps_per_s"] > 0 and row["optimizer_step_ms"] > 0 for row in out.values())
+
+
+@pytest.mark.parametrize("override, planner", [("planners.tdp.interval=0", "tdp"), ("planners.unguided.noise_scale=2", "unguided"),
+                                               ("planners.tdp.threshold=nan", "tdp")])
+def test_planner_settings_loading_would_refuse_are_refused_before_training(maze_data, tmp_path, override, planner):
+    cfg = config(tmp_path, "train.steps=2", override)
+    with pytest.raises(ValueError, match=f"config planners.{planner} is invalid for this run"):
+        train_recipe.train(cfg)
+    assert not (Path(cfg.run_dir) / "checkpoint.pt").exists()

@@ -44,3 +44,20 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     assert row["plan_rms_all"] < row["no_change_rms_all"]  # a trained model predicts a step better than no change
     assert len(row["plan_rms"]) == len(row["no_change_rms"]) == 11  # Hopper's observation
     assert 0 < row["plan_rms_all"] < float("inf") and 0 < row["no_change_rms_all"] < float("inf")
+
+
+def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_tdp import load_planner
+    from torchrl_tdp.zoo import zoo_checkpoint
+
+    planner = load_planner(zoo_checkpoint("hopper_medium-cpu-s0"), "tdp")  # no action_spec: the env's bounds
+    assert planner.action_low.tolist() == [-1.0] * 3 and planner.action_high.tolist() == [1.0] * 3
+    td = TensorDict({"observation": torch.randn(4, 11) * 5, "is_init": torch.ones(4, 1, dtype=torch.bool),
+                     "previous_reward": torch.zeros(4, 1)}, [4])
+    assert float(planner(td)["action"].abs().max()) <= 1.0
+    td["observation"] = torch.full((4, 11), 1e30)
+    with pytest.raises(ValueError, match="non-finite actions"):
+        planner(td)

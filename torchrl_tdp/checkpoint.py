@@ -8,13 +8,14 @@ file with flipped bytes is refused rather than run.
 from __future__ import annotations
 
 import hashlib
-import os
+import io
 import warnings
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from torchrl_tdp.files import atomic_write
 
 FORMAT = "torchrl_tdp/checkpoint/v1"
 REQUIRED = ("format", "step", "config", "obs_dim", "action_dim", "models", "normalizers")
@@ -61,24 +62,9 @@ def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     bundle = {"format": FORMAT, "versions": library_versions(), **bundle}
     bundle["sha256"] = content_digest(bundle)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would make the checkpoint private to its writer
-        with os.fdopen(fd, "wb") as f:
-            torch.save(bundle, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    buffer = io.BytesIO()  # serialized first: a failed file write then raises its own OSError (e.g. no space)
+    torch.save(bundle, buffer)
+    return atomic_write(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -6,14 +6,41 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 
-def generate() -> None:
+def one_line_errors(prog: str, entry: Callable[[list[str]], Any], argv: list[str] | None = None) -> Any:
+    """Run ``entry(argv)`` and end an error in one line on stderr (its type, message and fix) with
+    exit status 1; ``--debug`` in ``argv`` or ``TDP_DEBUG=1`` shows the traceback instead."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("TDP_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
+    try:
+        return entry(argv)
+    except Exception as err:  # noqa: BLE001  (every error: the point is one readable line)
+        if debug:
+            raise
+        print(f"{prog}: error: {type(err).__name__}: {err} (--debug or TDP_DEBUG=1 shows the traceback)",
+              file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def generate(argv: list[str] | None = None) -> None:
+    """``tdp-generate NAME``: make a dataset here (``python -m torchrl_tdp.data.generate --help``).
+    Returns nothing, so the console script exits 0 (the card is printed)."""
     from torchrl_tdp.data.generate import main
 
-    main()
+    one_line_errors("tdp-generate", main, argv)
+
+
+def evaluate(argv: list[str] | None = None) -> None:
+    """``tdp-evaluate MODEL``: roll a zoo model's planner out on its env (``--help`` for the options).
+    Returns nothing, so the console script exits 0 (the result is printed; :func:`evaluate_model`
+    returns it)."""
+    one_line_errors("tdp-evaluate", evaluate_model, argv)
 
 
 def _value(text: str) -> Any:
@@ -38,11 +65,11 @@ def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
     return out
 
 
-def evaluate(argv: list[str] | None = None) -> dict[str, Any]:
+def evaluate_model(argv: list[str] | None = None) -> dict[str, Any]:
     """``tdp-evaluate MODEL``: MODEL is a zoo name (``zoo/manifest.json``) or a checkpoint path.
     ``--cell NAME`` takes the planner and settings a zoo model's cell was evaluated with (e.g.
     Table 1's ``tdp`` with its calibrated threshold), so the same seeds give the same episodes."""
-    parser = argparse.ArgumentParser(prog="tdp-evaluate", description=evaluate.__doc__)
+    parser = argparse.ArgumentParser(prog="tdp-evaluate", description=evaluate_model.__doc__)
     parser.add_argument("model", help="a zoo model name or a checkpoint path")
     parser.add_argument("--cell", help="a zoo model's cell (its planner and overrides), e.g. tdp")
     parser.add_argument("--planner", default="tdp", help="a planner of the checkpoint's config (default tdp)")
@@ -75,8 +102,10 @@ def evaluate(argv: list[str] | None = None) -> dict[str, Any]:
             args.seed = cells[args.cell]["seed"] if args.seed is None else args.seed
     elif args.cell:
         parser.error("--cell needs a zoo model name, not a checkpoint path")
-    if args.episodes < 1 or args.num_envs < 1:
-        parser.error("--episodes and --num-envs must be >= 1")
+    for flag in ("episodes", "num_envs", "threads", "max_steps"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be >= 1, got {value}")
     torch.set_num_threads(args.threads)
     planner = load_planner(path, planner_name, **planner_overrides(overrides, planner_name))
     env_id, kwargs = env_from_spec(planner.eval_env_spec)

@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase
 from tqdm import tqdm
 
 from torchrl_tdp.envs.scores import normalized_score
-from torchrl_tdp.runs import write_json_atomic
+from torchrl_tdp.files import write_json_atomic
 
 CRITERION_QUANTILES = (0.5, 0.75, 0.9, 0.95, 0.99)  # reported for every rollout of a replanning criterion
 
@@ -66,8 +66,12 @@ class RoundStore:
         path = self.path(r)
         if not path.exists():
             return None
-        saved = json.loads(path.read_text())
-        if saved.get("key") != self.key:
+        try:
+            saved = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            tqdm.write(f"[evaluate] {path} is damaged (not a finished round's JSON): running round {r} again")
+            return None
+        if not isinstance(saved, dict) or saved.get("key") != self.key or "record" not in saved:
             tqdm.write(f"[evaluate] {path} was written for other settings: running round {r} again")
             return None
         return saved["record"]

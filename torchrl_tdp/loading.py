@@ -14,6 +14,7 @@ from torchrl.data import TensorSpec
 from torchrl_tdp.checkpoint import load_checkpoint
 from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
+from torchrl_tdp.envs import env_action_spec
 from torchrl_tdp.factory import make_models, make_planner
 from torchrl_tdp.planners import DiffusionPlannerBase
 
@@ -56,9 +57,12 @@ def load_planner(
     The planner is checked against the layouts the model was trained on, and carries
     ``eval_env_spec`` (the env its dataset came from), ``observation_keys`` (the dictionary
     observation entries it concatenates), ``dataset_id`` and ``ref_scores``.
-    Pass ``action_spec`` to clip actions to the env's bounds.
+    Actions are clipped to ``action_spec``'s bounds; without one, to the bounds of the
+    checkpoint's evaluation env (``eval_env_spec``), when it records one.
     """
     bundle, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
+    if action_spec is None and bundle.get("eval_env_spec"):
+        action_spec = env_action_spec(bundle["eval_env_spec"])
     planners = bundle["config"]["planners"]
     if planner not in planners:
         raise KeyError(f"checkpoint {checkpoint} configures no planner {planner!r}: it has {sorted(planners)}")

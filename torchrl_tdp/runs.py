@@ -1,14 +1,12 @@
-"""What every recipe run shares: seeding, config range checks, a run-dir lock, the logger,
-atomic JSON results.
+"""What every recipe run shares: seeding, config range checks and the logger (the folder lock
+and atomic writes are :mod:`torchrl_tdp.files`).
 
 Used by the TDP recipes (``sota-implementations/tdp``) and the offline-RL baselines
 (``sota-implementations/baselines``), so both refuse bad settings, lock and log the same way.
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 import random
 from pathlib import Path
 from typing import Any, Callable
@@ -19,17 +17,6 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger, get_logger
 
 Rule = tuple[Callable[[Any], bool], str]
-
-
-def write_json_atomic(path: str | Path, payload: Any, **dump_kwargs: Any) -> Path:
-    """Write ``payload`` as JSON to ``path`` through a temporary file and a rename: a killed
-    writer leaves the previous file (or none), never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, **{"indent": 2, **dump_kwargs}) + "\n")
-    os.replace(tmp, path)
-    return path
 
 
 def set_cpu_math(threads: int) -> None:
@@ -74,58 +61,6 @@ def check_writable(out_dir: Path) -> None:
         probe.unlink()
     except OSError as err:
         raise PermissionError(f"evaluate.out_dir {out_dir} is not writable ({err}): choose another out_dir") from err
-
-
-class RunLock:
-    """``run_dir/.lock`` held for the life of a run: a second run into the same ``run_dir``
-    is refused while the first one's process is alive (a stale lock is taken over)."""
-
-    def __init__(self, run_dir: Path):
-        self.path = Path(run_dir) / ".lock"
-
-    def __enter__(self) -> "RunLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                pid = self._holder()
-                if pid is not None and _alive(pid):
-                    raise RuntimeError(
-                        f"{self.path.parent} is in use by another run (pid {pid}): wait for it or use another run_dir"
-                    ) from None
-                self.path.unlink(missing_ok=True)  # stale: its process is gone
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
-            return self
-        raise RuntimeError(f"could not take the lock {self.path}")
-
-    @staticmethod
-    def holder(run_dir: Path) -> int | None:
-        """The pid of the live process holding ``run_dir``'s lock, or ``None``."""
-        pid = RunLock(run_dir)._holder()
-        return pid if pid is not None and _alive(pid) else None
-
-    def _holder(self) -> int | None:
-        try:
-            return int(self.path.read_text().strip() or "x")
-        except (OSError, ValueError):
-            return None
-
-    def __exit__(self, *exc) -> None:
-        if self._holder() == os.getpid():
-            self.path.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def make_logger(cfg: DictConfig, name: str, state: dict | None = None) -> Logger | None:

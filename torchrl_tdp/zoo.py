@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_tdp.checkpoint import content_digest, load_checkpoint, save_checkpoint
-from torchrl_tdp.runs import write_json_atomic
+from torchrl_tdp.files import write_json_atomic
 
 ZOO = Path(__file__).resolve().parents[1] / "zoo"
 MANIFEST = "manifest.json"

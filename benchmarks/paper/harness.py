@@ -28,9 +28,10 @@ from typing import Any
 
 import numpy as np
 import yaml
+from filelock import FileLock, Timeout
 
 from torchrl_tdp.evaluation import CRITERION_QUANTILES, standard_error
-from torchrl_tdp.runs import RunLock, write_json_atomic
+from torchrl_tdp.files import FolderLock, write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -304,32 +305,25 @@ def commit() -> str:
 
 
 class CellLock:
-    """``<cell>.json.lock`` while a process computes the cell; ``taken`` when a live one holds it."""
+    """``<cell>.json.lock`` while a process computes the cell, an OS lock (``filelock``) that ends
+    with its process; ``taken`` when another live process holds it."""
 
     def __init__(self, cell: Cell):
         self.path = cell.path.with_name(cell.path.name + ".lock")
+        self._lock = FileLock(self.path, timeout=0)
         self.taken = False
 
     def __enter__(self) -> CellLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                pid = int(self.path.read_text().strip() or "0")
-                os.kill(pid, 0)
-                self.taken = True
-                return self
-            except (ValueError, ProcessLookupError):
-                self.path.unlink(missing_ok=True)  # stale: its process is gone
-                return self.__enter__()
-        with os.fdopen(fd, "w") as f:
-            f.write(str(os.getpid()))
+            self._lock.acquire()
+        except Timeout:
+            self.taken = True
         return self
 
     def __exit__(self, *exc) -> None:
         if not self.taken:
-            self.path.unlink(missing_ok=True)
+            self._lock.release()
 
 
 class Runner:
@@ -418,7 +412,7 @@ class Runner:
 
     def _baseline(self, cell: Cell) -> tuple[dict, list[str]]:
         run_dir = RUNS / "baselines" / f"{cell.task}-{cell.name}-s{cell.seed}"
-        if RunLock.holder(run_dir) is not None:
+        if FolderLock.is_held(run_dir):
             raise _Busy(f"baseline {run_dir.name}")
         ev = self.protocol["evaluate"]
         command = self._exec([
@@ -445,7 +439,7 @@ class Runner:
         from torchrl_tdp.checkpoint import load_checkpoint
 
         run_dir, steps = self.model_dir(cell), cell.steps
-        if RunLock.holder(run_dir) is not None:
+        if FolderLock.is_held(run_dir):
             raise _Busy(f"model {run_dir.name}")
         ckpt = run_dir / "checkpoint.pt"
         start = []

@@ -19,7 +19,6 @@ the last ``evaluate.checkpoints`` checkpoints (``evaluate.checkpoint_spacing`` s
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -55,7 +54,8 @@ from torchrl_tdp.data.generate import load_or_generate  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import average_checkpoints, evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import resolve_device  # noqa: E402
-from torchrl_tdp.runs import RunLock, check_writable, close_logger, make_logger, seed_everything, set_cpu_math  # noqa: E402
+from torchrl_tdp.files import FolderLock, write_json_atomic  # noqa: E402
+from torchrl_tdp.runs import check_writable, close_logger, make_logger, seed_everything, set_cpu_math  # noqa: E402
 
 LEARNING_CURVE_SEED_OFFSET = 100_000  # the curve's episodes share no seed with the final evaluation's
 
@@ -63,7 +63,7 @@ LEARNING_CURVE_SEED_OFFSET = 100_000  # the curve's episodes share no seed with 
 def train(cfg: DictConfig) -> dict:
     """Train (or resume) ``cfg.algo`` on ``cfg.dataset.spec``, then evaluate; returns the result."""
     validate_config(cfg)
-    with RunLock(Path(cfg.run_dir)):
+    with FolderLock(cfg.run_dir, "training run"):
         return _train(cfg)
 
 
@@ -193,10 +193,10 @@ def _train(cfg: DictConfig) -> dict:
     max_steps = per_step[step].pop("max_steps")
     result = average_checkpoints(per_step, (data.ref_min_score, data.ref_max_score)
                                  if data.ref_min_score is not None else None)
-    (out_dir / "results.json").write_text(json.dumps(
-        {"checkpoint": str(ckpt_path), "dataset": data.dataset_id, "dataset_fingerprint": fingerprint,
-         "step": step, "max_steps": max_steps,
-         "results": {cfg.algo.name: result}}, indent=2))
+    write_json_atomic(out_dir / "results.json", {
+        "checkpoint": str(ckpt_path), "dataset": data.dataset_id, "dataset_fingerprint": fingerprint,
+        "step": step, "max_steps": max_steps,
+        "results": {cfg.algo.name: result}})
     if logger is not None:
         for key in ("score_mean", "return_mean", "decisions_per_s"):
             if key in result:

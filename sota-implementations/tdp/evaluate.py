@@ -9,7 +9,10 @@ Writes ``<evaluate.out_dir>/results.json``, a markdown table, and plots (returns
 replanning events; for mazes the carried plans over the maze at ``evaluate.plot_steps``).
 Each finished round is kept in ``<out_dir>/rounds/<planner>/``: run again with the same
 settings, a killed evaluation resumes at its first unfinished round (``evaluate.resume=false``
-runs every round again).
+runs every round again), and a finished one reports and replots from what it kept (the plotted
+episode is kept in ``<out_dir>/curves/<planner>.json``). One evaluation at a time holds
+``out_dir`` (a second one is refused); ``results.json`` is merged, not replaced: the results of
+planners evaluated earlier on the same checkpoint stay.
 """
 from __future__ import annotations
 
@@ -17,8 +20,10 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
@@ -26,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
     Distributed,
+    FolderLock,
     check_writable,
     close_logger,
     init_distributed,
@@ -39,6 +45,7 @@ from utils import (  # noqa: E402
 from torchrl_tdp.checkpoint import content_digest  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
+from torchrl_tdp.files import atomic_write, write_json_atomic  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
@@ -88,7 +95,11 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     validate_config(cfg)
     dist_info = init_distributed(cfg)
     try:
-        return _evaluate(cfg, dist_info)
+        if not dist_info.is_main:
+            return _evaluate(cfg, dist_info)
+        check_writable(Path(cfg.evaluate.out_dir))  # before the lock creates it, and before any rollout
+        with FolderLock(cfg.evaluate.out_dir, "evaluation"):
+            return _evaluate(cfg, dist_info)
     finally:
         if dist_info.world_size > 1:
             import torch.distributed as dist
@@ -102,9 +113,11 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     seed_everything(cfg.seed)
     main = dist_info.is_main
     out_dir = Path(cfg.evaluate.out_dir)
-    if main:
-        check_writable(out_dir)  # before any rollout, not after all of them
     bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
+    if bundle["dataset_id"] != cfg.dataset.spec:  # the task's settings (e.g. its replanning threshold) would not be the model's
+        raise ValueError(f"checkpoint {cfg.evaluate.checkpoint} was trained on {bundle['dataset_id']} (task="
+                         f"{bundle['config']['task']['name']}), but task={cfg.task.name} names {cfg.dataset.spec}: "
+                         f"evaluate it with task={bundle['config']['task']['name']}")
     probe = make_eval_env(bundle, num_envs=1)
     action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
     close_env(probe)
@@ -116,11 +129,14 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     results, curves, snapshots = {}, {}, {}
     digest = content_digest(bundle)
 
+    results_path = out_dir / "results.json"
+    earlier = _earlier_results(results_path, digest) if main else {}
+
     def write_results() -> None:
-        (out_dir / "results.json").write_text(json.dumps(
-            {"checkpoint": str(cfg.evaluate.checkpoint), "dataset": bundle["dataset_id"],
-             "dataset_fingerprint": bundle.get("dataset_fingerprint"), "step": bundle["step"],
-             "max_steps": max_steps, "results": results}, indent=2))
+        write_json_atomic(results_path, {
+            "checkpoint": str(cfg.evaluate.checkpoint), "checkpoint_sha256": digest, "dataset": bundle["dataset_id"],
+            "dataset_fingerprint": bundle.get("dataset_fingerprint"), "step": bundle["step"],
+            "max_steps": max_steps, "results": {**earlier, **results}})
 
     for name, planner in planners.items():
         start = time.perf_counter()
@@ -142,21 +158,30 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         if not main:
             continue
         rollouts = result.pop("rollouts")
-        if rollouts:  # the plots show the first round run now (none when every round was read back)
+        curve_path = out_dir / "curves" / f"{name}.json"
+        if rollouts:  # the plots show the first round run now, kept for a re-run that reads every round back
             td = rollouts[0].reshape(num_batched_envs(env), -1)
-            curves[name] = {"reward": td[0]["next", "reward"].reshape(-1).numpy(),
-                            "replanned": td[0]["planner", "replanned"].reshape(-1).numpy()}
+            curve = {"reward": td[0]["next", "reward"].reshape(-1).tolist(),
+                     "replanned": td[0]["planner", "replanned"].reshape(-1).tolist(),
+                     "snapshots": [[step, plans.tolist(), states.tolist()] for step, plans, states in
+                                   _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)] if is_maze else []}
+            write_json_atomic(curve_path, {"key": _as_json(key), "curve": curve}, indent=None)
+        else:
+            curve = _kept_curve(curve_path, key)
+        if curve is not None:
+            curves[name] = {"reward": np.asarray(curve["reward"]), "replanned": np.asarray(curve["replanned"])}
             if is_maze:
-                snapshots[name] = _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)
+                snapshots[name] = [(step, np.asarray(plans), np.asarray(states)) for step, plans, states in
+                                   curve["snapshots"]]
         write_results()  # each planner's result lands as soon as it exists
         print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
               f"({result['seconds']:.0f}s)")
     if not main:
         return results
-    table = format_table(results)
-    (out_dir / "table.md").write_text(table + "\n")
-    plots = [plot_returns(out_dir / "returns.png", curves)]
-    if is_maze:
+    table = format_table({**earlier, **results})
+    atomic_write(out_dir / "table.md", (table + "\n").encode())
+    plots = [plot_returns(out_dir / "returns.png", curves)] if curves else []
+    if is_maze and any(snapshots.values()):
         plots.append(plot_maze_plans(out_dir / "plans.png", spec["kwargs"]["maze_map"], snapshots))
     logger = make_logger(cfg, f"eval-{cfg.task.name}-{cfg.profile.name}")
     if logger is not None:
@@ -166,8 +191,39 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
                     logger.log_scalar(f"eval/{name}/{key}", r[key], step=bundle["step"])
     close_logger(logger)
     print(table)
-    print("[evaluate] plots: " + ", ".join(str(p) for p in plots))
+    print("[evaluate] plots: " + (", ".join(str(p) for p in plots) or "none (no plotted episode was kept)"))
     return results
+
+
+def _earlier_results(path: Path, digest: str) -> dict[str, dict]:
+    """The per-planner results an earlier evaluation of the same checkpoint wrote to ``path``
+    (``{}`` when there is none, or it was of another checkpoint: then it is replaced, and said)."""
+    if not path.exists():
+        return {}
+    try:
+        earlier = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON ({err}): move it away, or choose another evaluate.out_dir") from err
+    if earlier.get("checkpoint_sha256") != digest:
+        print(f"[evaluate] {path} holds results of another checkpoint: they are replaced")
+        return {}
+    return earlier.get("results", {})
+
+
+def _kept_curve(path: Path, key: dict) -> dict | None:
+    """The plotted episode an earlier run of the same settings kept, or ``None``."""
+    if not path.exists():
+        return None
+    try:
+        kept = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None  # a plot is not worth failing a finished evaluation for: it is drawn again on the next full run
+    return kept.get("curve") if kept.get("key") == _as_json(key) else None
+
+
+def _as_json(value: Any) -> Any:
+    """``value`` as it reads back from a JSON file."""
+    return json.loads(json.dumps(value, sort_keys=True, default=str))
 
 
 @hydra.main(config_path="../../configs", config_name="config", version_base="1.3")

@@ -32,9 +32,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
     Distributed,
+    FolderLock,
     LossSum,
-    RunLock,
     apply_optimizer_settings,
+    check_planners,
     close_logger,
     compute_gradients,
     init_distributed,
@@ -69,13 +70,13 @@ def train(cfg: DictConfig) -> Path:
     validate_config(cfg)
     dist_info = init_distributed(cfg)
     if dist_info.world_size == 1:
-        with RunLock(Path(cfg.run_dir)):
+        with FolderLock(cfg.run_dir, "training run"):
             return _train(cfg, dist_info)
     import torch.distributed as dist
 
     try:
         if dist_info.is_main:
-            with RunLock(Path(cfg.run_dir)):
+            with FolderLock(cfg.run_dir, "training run"):
                 dist.barrier()  # the others start once the lock is held
                 path = _train(cfg, dist_info)
         else:
@@ -104,6 +105,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     obs_dim, action_dim = dataset.obs_dim, dataset.action_dim
     device = dist_info.device
     models = make_models(model_config(cfg), obs_dim, action_dim).to(device)
+    check_planners(cfg, models, dataset.obs_normalizer, dataset.action_normalizer)  # what loading would refuse
     losses = make_losses(cfg, models, obs_dim, action_dim).to(device)
     loss_sum = LossSum(losses)
     if world_size > 1:

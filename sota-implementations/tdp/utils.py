@@ -20,8 +20,8 @@ from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
+from torchrl_tdp.files import FolderLock  # noqa: F401  (the recipes import it from here)
 from torchrl_tdp.runs import (  # noqa: F401  (the recipes import them from here)
-    RunLock,
     check_rules,
     check_writable,
     close_logger,
@@ -94,6 +94,8 @@ def compute_gradients(loss_sum: nn.Module, models: nn.ModuleDict, batch, grad_cl
 CONFIG_RULES = {
     "profile.horizon": integer(1), "profile.num_steps": integer(1), "profile.kappa": integer(1),
     "profile.dim": integer(1), "profile.num_candidates": integer(1), "profile.top_m": integer(1),
+    "profile.kernel_size": integer(1), "profile.value_hidden": integer(1), "profile.inverse_hidden": integer(1),
+    "profile.condition_dim": integer(0), "seed": integer(0),
     "train.steps": integer(1), "train.batch_size": integer(1), "train.lr": number(0, math.inf, low_open=True),
     "train.weight_decay": number(0, math.inf), "train.grad_clip": number(0, math.inf, low_open=True),
     "train.ema_decay": number(0, 1), "train.ema_every": integer(1), "train.ema_start": integer(0),
@@ -124,11 +126,33 @@ def validate_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if value is not None and not integer(1)[0](value):
             raise ValueError(f"config {key}={value!r} is invalid: expected null or an integer >= 1")
+    mults = cfg.profile.dim_mults
+    if not mults or not all(integer(1)[0](m) for m in mults):
+        raise ValueError(f"config profile.dim_mults={list(mults) if mults else mults!r} is invalid: expected a "
+                         "non-empty list of integers >= 1 (one per U-Net level)")
     if cfg.loss.layout not in LAYOUTS:
         raise ValueError(f"config loss.layout={cfg.loss.layout!r} is invalid: expected one of {LAYOUTS}")
     if cfg.loss.layout != "uniform":
         p = cfg.profile
         check_temporal_layout(p.horizon, p.kappa, p.num_steps, 2 if p.states_only else 1)
+
+
+def check_planners(cfg: DictConfig, models, obs_norm, act_norm) -> None:
+    """Build the planners the run evaluates (``evaluate.planners``, and ``tdp`` for the quick
+    evaluations of ``train.eval_every``) on ``models`` before training: a setting that loading the
+    finished checkpoint would refuse is refused now, naming the planner."""
+    model_cfg, loss_cfg = model_config(cfg), OmegaConf.to_container(cfg.loss, resolve=True)
+    for name in dict.fromkeys([*cfg.evaluate.planners, *(["tdp"] if cfg.train.eval_every else [])]):
+        if name not in cfg.planners:
+            raise ValueError(f"config evaluate.planners names {name!r}, which cfg.planners does not configure: "
+                             f"expected some of {sorted(cfg.planners)}")
+        planner_cfg = cfg.planners[name]
+        try:
+            make_planner(OmegaConf.to_container(planner_cfg, resolve=True), models, model_cfg, obs_norm, act_norm,
+                         loss_cfg=loss_cfg, reward_scale=cfg.dataset.reward_scale)
+        except (ValueError, TypeError, KeyError) as err:
+            raise ValueError(f"config planners.{name} is invalid for this run ({type(err).__name__}: {err}); "
+                             "nothing was trained") from err
 
 
 def model_config(cfg: DictConfig) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from torchrl_tdp.data import locomotion, pointmaze
 from torchrl_tdp.data.kitchen import KITCHEN_TASKS, generate_kitchen
 from torchrl_tdp.data.offline import OfflineData, load_offline_data, parse_spec, staged_dataset
+from torchrl_tdp.extras import require
 
 DEFAULT_STEPS = {"umaze": 1_000_000, "medium": 1_000_000, "large": 1_000_000}
 
@@ -171,6 +172,8 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--max-dwell must be >= 0, got {args.max_dwell}")
     if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
         parser.error(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
+    require("minari", *(("gymnasium_robotics",) if family in ("pointmaze", "kitchen") else ()),
+            feature=f"making the {args.name} dataset")
     if family == "pointmaze":
         card = generate_pointmaze(
             kind, args.reward, args.steps, args.episode_steps, args.action_noise, args.seed, args.dataset_id, args.overwrite,

@@ -195,7 +195,9 @@ def load_minari(dataset_id: str, *, download: bool = False, observation_keys=DEF
     torchrl 0.14.1's ``MinariExperienceReplay`` is not used: it stores all-zero data (its
     ``memmap_like`` copy has no content) and fails on one-episode datasets.
     """
-    import minari
+    from torchrl_tdp.extras import require
+
+    (minari,) = require("minari", feature=f"the Minari dataset {dataset_id}")
     from minari.storage import get_dataset_path
 
     path = get_dataset_path(dataset_id)

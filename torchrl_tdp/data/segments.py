@@ -165,6 +165,15 @@ def make_segment_buffer(
     return buffer
 
 
+def check_rewards_finite(steps: TensorDict) -> None:
+    """Refuse step data ``[N]`` whose ``("next", "reward")`` holds NaN or inf, naming the first step."""
+    bad = ~torch.isfinite(steps["next", "reward"].reshape(-1))
+    if bool(bad.any()):
+        first = int(bad.nonzero()[0])
+        raise ValueError(f"the data's rewards hold {int(bad.sum())} non-finite values (first at step {first}, episode "
+                         f"{int(steps['episode'][first])}): the value targets would be NaN; clean or drop those episodes")
+
+
 class SegmentDataset:
     """An offline dataset ready for training: normalizers, value targets and a segment buffer.
 
@@ -192,7 +201,15 @@ class SegmentDataset:
         generator: torch.Generator | None = None,
         normalizers: tuple[Normalizer, Normalizer] | None = None,
     ):
+        for name, value in (("horizon", horizon), ("batch_size", batch_size)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"SegmentDataset {name} must be an integer >= 1, got {value!r}")
         t = flat_steps(data)
+        check_rewards_finite(t)
+        longest = int(torch.bincount(t["episode"] - t["episode"].min()).max()) if t.numel() else 0
+        if horizon > longest:
+            raise ValueError(f"horizon {horizon} is longer than every episode of the data (the longest has {longest} "
+                             f"steps): its segments would be mostly padding; use a horizon <= {longest}")
         self.data = data
         self.horizon = horizon
         self.discount = discount

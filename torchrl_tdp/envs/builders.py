@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Any, Callable
 
 import torch
+from torchrl.data import TensorSpec
 from torchrl.envs import (
     CatTensors,
     Compose,
@@ -23,9 +24,10 @@ from torchrl.envs import (
 def register_robotics() -> None:
     """Register gymnasium-robotics' envs (PointMaze, FrankaKitchen) with gymnasium."""
     import gymnasium as gym
-    import gymnasium_robotics
 
-    gym.register_envs(gymnasium_robotics)
+    from torchrl_tdp.extras import require
+
+    gym.register_envs(*require("gymnasium_robotics", feature="PointMaze and FrankaKitchen environments"))
 
 
 def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
@@ -73,11 +75,22 @@ def env_from_spec(spec: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     return spec["id"], kwargs
 
 
+def env_action_spec(spec: dict[str, Any]) -> TensorSpec:
+    """The action spec (its bounds) of the env a dataset's ``EnvSpec`` dict names, read from a
+    short-lived instance of it."""
+    env = make_base_env(*env_from_spec(spec))
+    try:
+        return env.action_spec_unbatched.clone()
+    finally:
+        close_env(env)
+
+
 def close_env(env: EnvBase) -> None:
     """``env.close()``, keeping the process's torch thread count: closing a torchrl batched env
     (``SerialEnv`` too) sets it to up to the count at torchrl's import plus its workers, which
     oversubscribes cores that one-thread jobs share (a BC run slowed 58 -> 8 steps/s after the
-    first learning-curve evaluation closed its 5-env ``SerialEnv``: libgomp spinning)."""
+    first learning-curve evaluation closed its 5-env ``SerialEnv``: libgomp spinning). A batched
+    env that never started (every evaluation round read back from disk) is closed already."""
     threads = torch.get_num_threads()
-    env.close()
+    env.close(raise_if_closed=False)
     torch.set_num_threads(threads)

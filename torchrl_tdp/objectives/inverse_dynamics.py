@@ -69,8 +69,12 @@ class InverseDynamicsLoss(LossModule):
         act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3, finite=self.validate)
         if obs.shape[-2] < 2:
             raise ValueError("inverse dynamics needs segments of at least 2 steps")
+        if obs.numel() == 0:
+            raise ValueError(f"the batch is empty (observation shape {tuple(obs.shape)})")
         mask = segment_mask(tensordict, keys.mask, obs.shape[:-1])
         pair_valid = (mask[..., :-1] & mask[..., 1:]).unsqueeze(-1).float()
+        if self.validate and not bool(pair_valid.any()):
+            raise ValueError(f"the mask {keys.mask!r} leaves no pair of consecutive real steps: nothing to learn from")
         pred = self.inverse_dynamics(obs[..., :-1, :], obs[..., 1:, :])
         sq_err = ((pred - act[..., :-1, :]) ** 2) * pair_valid
         if self.reduction == "mean":

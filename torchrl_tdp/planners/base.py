@@ -289,6 +289,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         obs_n = self.obs_normalizer.normalize(obs.reshape(n, self.obs_dim).to(device, torch.float32))
         action_n, new_state, diagnostics = self._plan(obs_n, is_init, state, tensordict)
         action = self.action_normalizer.unnormalize(action_n)
+        if self.validate and not bool(torch.isfinite(action).all()):
+            raise ValueError(f"{type(self).__name__} planned non-finite actions (largest |normalized observation| "
+                             f"{float(obs_n.abs().max()):.3g}): the observations are far outside the data the model "
+                             "was trained on, or its weights are damaged")
         if self.action_low is not None:
             action = torch.maximum(torch.minimum(action, self.action_high), self.action_low)
         tensordict.set(self.action_key, action.reshape(*batch_shape, self.action_dim).to(out_device))

@@ -45,10 +45,12 @@ class DecisionDiffuserPlanner(DiffuserPlanner):
         num_candidates: int = 1,
         **kwargs,
     ):
+        if getattr(getattr(denoiser, "encoder", None), "condition_dim", 0) != 1:
+            raise ValueError("Decision Diffuser needs a states-only denoiser conditioned on the return "
+                             "(TemporalUnet(condition_dim=1)), i.e. a model trained with profile=cpu_dd or paper_dd; "
+                             "this denoiser is not return-conditioned")
         if inverse_dynamics is None:
             raise ValueError("Decision Diffuser plans states only: pass its inverse_dynamics model")
-        if getattr(getattr(denoiser, "encoder", None), "condition_dim", 0) != 1:
-            raise ValueError("Decision Diffuser needs a denoiser conditioned on the return (TemporalUnet(condition_dim=1))")
         if not (condition_scale > 0 and torch.isfinite(torch.tensor(float(target_return)))):
             raise ValueError(f"need a finite target_return and condition_scale > 0, got {target_return}, {condition_scale}")
         kwargs.pop("guide", None)

@@ -2,10 +2,12 @@
 with a clear error, which are not.
 
     python benchmarks/reliability.py            # prints the table, writes benchmarks/results/reliability.json
+    python benchmarks/reliability.py --check    # CI: exit 1 on any unclear or silent case
 
 Each case is a call that must fail; it counts as *clear* when it raises and the message names
 what was wrong (a word the case lists), *unclear* when it raises something else, and *silent*
-when it is accepted. Data-loss cases (a failed write, a killed generation, a diverged run) are
+when it is accepted. The files cases damage a dataset, fill a file past ``ulimit -f`` (as a full
+disk fails a write) and take a folder another run holds. Data-loss cases (a failed write, a killed generation, a diverged run) are
 tests in ``tests/`` (``test_failed_or_killed_overwrite_keeps_the_old_dataset``,
 ``test_diverged_run_stops_and_keeps_the_last_good_checkpoint``,
 ``test_failed_write_keeps_previous_checkpoint``); this script covers refusals.
@@ -26,13 +28,15 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
+from torchrl_tdp import cli  # noqa: E402
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_tdp.data import Normalizer  # noqa: E402
+from torchrl_tdp.data import Normalizer, SegmentDataset  # noqa: E402
 from torchrl_tdp.data.generate import main as generate_main  # noqa: E402
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler  # noqa: E402
-from torchrl_tdp.modules import TemporalUnet, ValueNetwork  # noqa: E402
-from torchrl_tdp.objectives import TemporalDiffusionLoss, ValueGuideLoss  # noqa: E402
-from torchrl_tdp.planners import DiffuserPlanner, TemporalDiffusionPlanner  # noqa: E402
+from torchrl_tdp.files import FolderLock, atomic_write  # noqa: E402
+from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork  # noqa: E402
+from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss  # noqa: E402
+from torchrl_tdp.planners import DecisionDiffuserPlanner, DiffuserPlanner, TemporalDiffusionPlanner  # noqa: E402
 
 OBS, ACT, H, K = 4, 2, 8, 8
 
@@ -182,11 +186,92 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
         ("generate --steps -5", lambda: generate_main(["pointmaze-umaze", "--steps", "-5"]), ("--steps",)),
         ("generate --action-noise nan", lambda: generate_main(["pointmaze-umaze", "--action-noise", "nan"]),
          ("--action-noise",)),
+        ("profile.value_hidden=0", lambda: _train(tmp / "k", "profile.value_hidden=0"), ("profile.value_hidden",)),
+        ("profile.kernel_size=0", lambda: _train(tmp / "l", "profile.kernel_size=0"), ("profile.kernel_size",)),
+        ("profile.dim_mults=[]", lambda: _train(tmp / "m", "profile.dim_mults=[]"), ("profile.dim_mults",)),
+        ("seed=-1", lambda: _train(tmp / "n", "seed=-1"), ("seed",)),
+        # planner outputs and the data pipeline
+        ("observation 1e30 (non-finite actions)", lambda: tdp()(TensorDict({"observation": torch.full((1, OBS), 1e30)}, [1])),
+         ("non-finite",)),
+        ("inverse dynamics loss on an empty batch", lambda: _inverse_loss()(_batch()[:0]), ("empty",)),
+        ("segments of horizon 0", lambda: SegmentDataset(_steps([5, 9]), horizon=0, batch_size=2), ("horizon",)),
+        ("segments of batch_size 0", lambda: SegmentDataset(_steps([5, 9]), horizon=4, batch_size=0), ("batch_size",)),
+        ("horizon past every episode", lambda: SegmentDataset(_steps([5, 9]), horizon=12, batch_size=2),
+         ("longer than every episode",)),
+        ("a NaN reward in the data", lambda: SegmentDataset(_steps([5, 9], nan_at=3), horizon=4, batch_size=2),
+         ("non-finite",)),
+        ("Decision Diffuser on an unconditioned model", lambda: DecisionDiffuserPlanner(
+            TemporalUnet(OBS, K, dim=8, dim_mults=(1, 2)), DiffusionSchedule(K), *_norms(), horizon=H,
+            inverse_dynamics=InverseDynamics(OBS, ACT, hidden_dim=8), target_return=1.0), ("return-conditioned",)),
+        # console scripts
+        ("tdp-evaluate --max-steps 0", lambda: cli.evaluate(["hopper_medium-cpu-s0", "--max-steps", "0"]), ("--max-steps",)),
+        ("tdp-evaluate --threads 0", lambda: cli.evaluate(["hopper_medium-cpu-s0", "--threads", "0"]), ("--threads",)),
+        ("tdp-evaluate --max-steps -5", lambda: cli.evaluate(["hopper_medium-cpu-s0", "--max-steps", "-5"]), ("--max-steps",)),
+        # files: damaged datasets, a full disk, a folder another run holds
+        ("truncated dataset file", lambda: _damaged_dataset(tmp, "truncate"), ("damaged",)),
+        ("dataset folder without data/", lambda: _damaged_dataset(tmp, "no_data"), ("no data/ folder",)),
+        ("write past the file size limit", lambda: _write_past_limit(tmp / "big.pt"), ("file size limit",)),
+        ("second run into a held folder", lambda: _second_holder(tmp / "held"), ("in use",)),
         # checkpoints
         ("checkpoint with flipped bytes", lambda: load_checkpoint(_flip_bytes(tmp)), ("corrupted",)),
         ("checkpoint that is not one", lambda: load_checkpoint(_write(tmp / "x.pt", b"junk")), ("corrupted",)),
         ("missing checkpoint", lambda: load_checkpoint(tmp / "nothing.pt"), ("no checkpoint",)),
     ]
+
+
+def _inverse_loss():
+    return InverseDynamicsLoss(InverseDynamics(OBS, ACT, hidden_dim=8), obs_dim=OBS, action_dim=ACT)
+
+
+def _steps(lengths: list[int], nan_at: int | None = None) -> TensorDict:
+    """Flat step data ``[N]`` of episodes of ``lengths`` (a NaN reward at step ``nan_at``)."""
+    episode = torch.cat([torch.full((n,), i) for i, n in enumerate(lengths)])
+    reward = torch.ones(len(episode), 1)
+    if nan_at is not None:
+        reward[nan_at] = math.nan
+    return TensorDict({"observation": torch.randn(len(episode), OBS), "action": torch.rand(len(episode), ACT),
+                       "episode": episode, "next": {"reward": reward,
+                                                    "terminated": torch.zeros(len(episode), 1, dtype=torch.bool)}},
+                      [len(episode)])
+
+
+def _damaged_dataset(tmp: Path, how: str):
+    """Load a small PointMaze dataset made under ``tmp`` after damaging it (``truncate`` its HDF5
+    file, or remove its ``data/`` folder, as a killed copy leaves it)."""
+    import os
+    import shutil
+
+    from torchrl_tdp.data import load_offline_data
+    from torchrl_tdp.data.generate import generate_pointmaze
+
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari_{how}")
+    card = generate_pointmaze("umaze", total_steps=200, episode_steps=100, ref_episodes=1, progress=False)
+    from minari.storage import get_dataset_path
+
+    folder = get_dataset_path(card["dataset_id"])
+    if how == "truncate":
+        (h5,) = (folder / "data").glob("*.hdf5")
+        h5.write_bytes(h5.read_bytes()[:1000])
+    else:
+        shutil.rmtree(folder / "data")
+    return load_offline_data(f"minari:{card['dataset_id']}")
+
+
+def _write_past_limit(path: Path):
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, hard))  # ulimit -f: as a full disk, the write fails mid-file
+    try:
+        return atomic_write(path, bytes(10_000))
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+
+
+def _second_holder(folder: Path):
+    with FolderLock(folder, "training run"):
+        with FolderLock(folder, "training run"):
+            return None
 
 
 def _write(path: Path, data: bytes) -> Path:
@@ -210,6 +295,7 @@ def classify(call: Callable[[], object], words: tuple[str, ...], capture) -> tup
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "reliability.json")
+    parser.add_argument("--check", action="store_true", help="exit 1 if any case is unclear or silent (CI)")
     args = parser.parse_args(argv)
     import contextlib
     import io
@@ -226,6 +312,8 @@ def main(argv=None) -> dict:
     print(f"\n{len(rows)} inputs tried: {counts['clear']} clear errors, {counts['unclear']} unclear, {counts['silent']} silent")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"counts": counts, "cases": rows}, indent=2))
+    if args.check and (counts["unclear"] or counts["silent"]):
+        raise SystemExit(f"{counts['unclear']} unclear and {counts['silent']} silent cases")
     return counts
 
 

@@ -275,3 +275,19 @@ def test_dwell_data_stays_on_each_goal_at_most_max_dwell_steps():
         assert near[arrival], "a goal was redrawn before the agent reached it"
         assert change - arrival <= 20 + 1  # stayed 0..max_dwell steps, then the next goal
         start = change
+
+
+def test_a_damaged_dataset_is_refused_with_its_path(small_umaze, minari_root):
+    from minari.storage import get_dataset_path
+
+    dataset_id = "tdp/pointmaze/umaze-dense-v0"
+    folder = get_dataset_path(dataset_id)
+    (h5,) = (folder / "data").glob("*.hdf5")
+    h5.write_bytes(h5.read_bytes()[:1000])  # cut off, as by a full disk or a killed copy
+    with pytest.raises(ValueError, match=f"at {folder} is damaged or incomplete"):
+        load_offline_data(f"minari:{dataset_id}")
+    import shutil
+
+    shutil.rmtree(folder / "data")  # the folder without its data: named, not regenerated over
+    with pytest.raises(ValueError, match="holds no data/ folder"):
+        load_or_generate(f"minari:{dataset_id}", {"dataset": f"minari:{dataset_id}", "generate": ["pointmaze-umaze"]})

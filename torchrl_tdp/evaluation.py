@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import platform
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -78,6 +79,19 @@ class RoundStore:
 
     def put(self, record: dict[str, Any]) -> None:
         write_json_atomic(self.path(record["round"]), {"key": self.key, "record": record})
+
+
+def cpu_model() -> str:
+    """The CPU this process runs on (``/proc/cpuinfo``'s model name, else the platform's): episodes
+    reproduce bit for bit on the same CPU model, and only statistically on another (MuJoCo
+    carries float-level differences on into different trajectories)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
 
 
 def num_batched_envs(env: EnvBase) -> int:
@@ -154,7 +168,7 @@ def run_rounds(
         done = td["next", "done"].reshape(batch, -1)
         end = _first_episode(done)
         record = {"round": r, "returns": [], "lengths": [], "calls": [], "intervals": [], "criteria": [],
-                  "seconds": timed.seconds, "batch": batch}
+                  "seconds": timed.seconds, "batch": batch, "cpu": cpu_model()}
         for e in range(keep):
             n = int(end[e]) + 1
             ep = td[e, :n]
@@ -192,6 +206,7 @@ def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float,
         "decision_latency_mean_s": float(seconds.mean()),
         "decisions_per_s": float(batch * len(seconds) / seconds.sum()),
         "batch_envs": batch,
+        "cpu": " + ".join(sorted({rec.get("cpu", "not recorded") for rec in records})),
     }
     calls = [x for rec in records for x in rec["calls"]]
     if calls:
@@ -268,6 +283,7 @@ def average_checkpoints(results: Mapping[int, dict[str, Any]],
         "decision_latency_s": float(np.median([results[s]["decision_latency_s"] for s in steps])),
         "decisions_per_s": float(np.median([results[s]["decisions_per_s"] for s in steps])),
         "batch_envs": results[steps[0]]["batch_envs"],
+        "cpu": " + ".join(sorted({results[s].get("cpu", "not recorded") for s in steps})),
         "checkpoints": steps,
         "per_checkpoint": per_checkpoint,
     }

@@ -201,6 +201,9 @@ def load_minari(dataset_id: str, *, download: bool = False, observation_keys=DEF
     from minari.storage import get_dataset_path
 
     path = get_dataset_path(dataset_id)
+    if path.exists() and not (path / "data").exists() and not download:
+        raise ValueError(f"Minari dataset {dataset_id!r}: {path} exists but holds no data/ folder (an interrupted copy "
+                         "or generation?): remove that folder, then make the dataset again or copy it anew")
     if not (path / "data").exists():
         if not download:
             raise FileNotFoundError(
@@ -215,16 +218,21 @@ def load_minari(dataset_id: str, *, download: bool = False, observation_keys=DEF
                 f"could not download Minari dataset {dataset_id!r}: {err}. This needs network access; "
                 "on a machine without it, copy the dataset folder under MINARI_DATASETS_PATH instead."
             ) from err
-    dataset = minari.load_dataset(dataset_id)
-    metadata = dataset.storage.metadata
+    try:
+        dataset = minari.load_dataset(dataset_id)
+        metadata = dataset.storage.metadata
+        first = next(iter(dataset.iterate_episodes()), None)
+        transitions = episodes_to_ted(dataset.iterate_episodes(), observation_keys)
+    except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"Minari dataset {dataset_id!r} at {path} is damaged or incomplete ({type(err).__name__}: "
+                         f"{err}): make it again (tdp-generate ... --overwrite) or copy it anew") from err
     eval_spec = metadata.get("eval_env_spec") or metadata.get("env_spec")
-    first = next(iter(dataset.iterate_episodes()), None)
     refs = (metadata.get("ref_min_score"), metadata.get("ref_max_score"))
     if refs[0] is None and dataset_id.startswith("D4RL/"):  # Minari's D4RL ports: D4RL's references
         refs = d4rl_ref_scores(dataset_id.split("/")[1]) or refs
     return OfflineData(
         observation_keys=flattened_keys(first.observations, observation_keys) if first is not None else ("observation",),
-        transitions=episodes_to_ted(dataset.iterate_episodes(), observation_keys),
+        transitions=transitions,
         dataset_id=f"minari:{dataset_id}",
         ref_min_score=refs[0],
         ref_max_score=refs[1],

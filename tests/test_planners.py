@@ -248,10 +248,10 @@ def test_every_planner_feeds_only_trained_layouts(name, build, training):
 
 def test_planners_refuse_models_trained_on_other_layouts():
     temporal_only = LevelSampler(H, K, 1, "temporal", noisy_only=True), LevelSampler(H, K, 1, "temporal")
-    with pytest.raises(ValueError, match="never produced"):
+    with pytest.raises(ValueError, match="never produced: train with layout='mixed'"):
         make_diffuser().check_layouts(*temporal_only)
     no_crops = LevelSampler(H, K, 1, "mixed", noisy_only=True), LevelSampler(H, K, 1, "mixed")
-    with pytest.raises(ValueError, match="never produced"):
+    with pytest.raises(ValueError, match="never produced: .*train with loss.crop_prob > 0"):  # not "layout='mixed'": it was
         make_tdp(triangular="growing").check_layouts(*no_crops)
     make_tdp().check_layouts(*temporal_only)
 

@@ -375,9 +375,17 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                 if not sampler.contains(levels):
                     raise ValueError(
                         f"{type(self).__name__} would feed the {name} the noise levels {levels.tolist()}, a layout "
-                        f"its training (layout={sampler.layout!r}) never produced: train with layout='mixed' to run "
-                        "Diffuser-style and TDP planners on one model, or pick a planner that matches"
+                        f"its training (layout={sampler.layout!r}, crop_prob={getattr(sampler, 'crop_prob', 0)}) "
+                        f"never produced: {self._layout_advice(sampler)}"
                     )
+
+    def _layout_advice(self, sampler) -> str:
+        """How to get a model that the planner's layouts fit, given its training ``sampler``."""
+        if sampler.layout == "mixed" and getattr(self, "triangular_mode", None) == "growing":
+            return ("triangular='growing' plans on shorter segments than the model was trained on: train with "
+                    "loss.crop_prob > 0 (e.g. 0.25), or plan with triangular='full'")
+        return ("train with layout='mixed' to run Diffuser-style and TDP planners on one model, or pick a planner "
+                "that matches")
 
     def _values(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
         """``J`` of plans ``x [B, T, D]`` at ``levels [T]`` -> ``[B]`` (zeros without a value net)."""

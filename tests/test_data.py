@@ -282,6 +282,12 @@ def test_a_damaged_dataset_is_refused_with_its_path(small_umaze, minari_root):
 
     dataset_id = "tdp/pointmaze/umaze-dense-v0"
     folder = get_dataset_path(dataset_id)
+    metadata = folder / "data" / "metadata.json"
+    intact = metadata.read_bytes()
+    metadata.write_bytes(intact[: len(intact) // 2])  # cut-off metadata
+    with pytest.raises(ValueError, match=f"at {folder} is damaged or incomplete"):
+        load_offline_data(f"minari:{dataset_id}")
+    metadata.write_bytes(intact)
     (h5,) = (folder / "data").glob("*.hdf5")
     h5.write_bytes(h5.read_bytes()[:1000])  # cut off, as by a full disk or a killed copy
     with pytest.raises(ValueError, match=f"at {folder} is damaged or incomplete"):

@@ -60,8 +60,9 @@ def test_killed_run_resumes_at_saved_step_with_same_state(maze_data, tmp_path, m
         return losses
 
     monkeypatch.setattr(train_recipe, "make_losses", dying_losses)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt):  # what SIGINT (Ctrl-C) raises
         train_recipe.train(config(tmp_path / "killed", "train.steps=6"))
+    assert not FolderLock.is_held(tmp_path / "killed")  # the interrupted run let its folder go
     monkeypatch.setattr(train_recipe, "make_losses", original)
     saved = load_checkpoint(tmp_path / "killed" / "checkpoint.pt")
     assert saved["step"] == 3

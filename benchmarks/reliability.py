@@ -6,7 +6,8 @@ with a clear error, which are not.
 
 Each case is a call that must fail; it counts as *clear* when it raises and the message names
 what was wrong (a word the case lists), *unclear* when it raises something else, and *silent*
-when it is accepted. The files cases damage a dataset, fill a file past ``ulimit -f`` (as a full
+when it is accepted. A fault that must be handled rather than refused (a leftover lock file, a
+Ctrl-C mid-write, actions past the env's bounds) counts as *correct* when its call returns True. The files cases damage a dataset, fill a file past ``ulimit -f`` (as a full
 disk fails a write) and take a folder another run holds. Data-loss cases (a failed write, a killed generation, a diverged run) are
 tests in ``tests/`` (``test_failed_or_killed_overwrite_keeps_the_old_dataset``,
 ``test_diverged_run_stops_and_keeps_the_last_good_checkpoint``,
@@ -119,8 +120,8 @@ def _flip_bytes(tmp: Path) -> Path:
     return path
 
 
-def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
-    """``(what, call, words the error must name)``."""
+def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | None]]:
+    """``(what, call, words the error must name)``; ``None``: a fault the call must handle."""
     return [
         # planners
         ("TDP threshold NaN", lambda: tdp(threshold=math.nan), ("threshold",)),
@@ -212,6 +213,10 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...]]]:
         ("dataset folder without data/", lambda: _damaged_dataset(tmp, "no_data"), ("no data/ folder",)),
         ("write past the file size limit", lambda: _write_past_limit(tmp / "big.pt"), ("file size limit",)),
         ("second run into a held folder", lambda: _second_holder(tmp / "held"), ("in use",)),
+        # faults that must be handled, not refused (``None``: the call returns True when handled correctly)
+        ("lock file naming a live, unrelated pid", lambda: _lock_file_of_a_live_pid(tmp / "stale"), None),
+        ("SIGINT during a checkpoint write", lambda: _interrupted_write(tmp / "kept.pt"), None),
+        ("zoo planner without an action_spec", _clipped_to_env_bounds, None),
         # checkpoints
         ("checkpoint with flipped bytes", lambda: load_checkpoint(_flip_bytes(tmp)), ("corrupted",)),
         ("checkpoint that is not one", lambda: load_checkpoint(_write(tmp / "x.pt", b"junk")), ("corrupted",)),
@@ -274,12 +279,53 @@ def _second_holder(folder: Path):
             return None
 
 
+def _lock_file_of_a_live_pid(folder: Path) -> bool:
+    """A lock file left naming a live process that holds nothing (this one's parent) is no lock."""
+    import os
+
+    folder.mkdir(parents=True)
+    (folder / ".lock").write_text(str(os.getppid()))
+    with FolderLock(folder, "training run"):
+        return True
+
+
+def _interrupted_write(path: Path) -> bool:
+    """Ctrl-C (KeyboardInterrupt) in the middle of a write keeps the previous file and no temporary."""
+    import os
+    from unittest import mock
+
+    atomic_write(path, b"previous")
+    with mock.patch.object(os, "fsync", side_effect=KeyboardInterrupt):
+        try:
+            atomic_write(path, b"next")
+        except KeyboardInterrupt:
+            pass
+    return path.read_bytes() == b"previous" and sorted(p.name for p in path.parent.iterdir() if p.name.startswith(".kept")) == []
+
+
+def _clipped_to_env_bounds() -> bool:
+    """``load_planner`` without an ``action_spec`` (as ``tdp-evaluate`` builds it) clips to the env's bounds."""
+    from torchrl_tdp import load_planner
+    from torchrl_tdp.zoo import zoo_checkpoint
+
+    planner = load_planner(zoo_checkpoint("hopper_medium-cpu-s0"), "tdp")
+    td = TensorDict({"observation": torch.randn(8, 11) * 5, "is_init": torch.ones(8, 1, dtype=torch.bool),
+                     "previous_reward": torch.zeros(8, 1)}, [8])
+    return float(planner(td)["action"].abs().max()) <= 1.0
+
+
 def _write(path: Path, data: bytes) -> Path:
     path.write_bytes(data)
     return path
 
 
-def classify(call: Callable[[], object], words: tuple[str, ...], capture) -> tuple[str, str]:
+def classify(call: Callable[[], object], words: tuple[str, ...] | None, capture) -> tuple[str, str]:
+    if words is None:  # a fault to handle: "correct" when the call says it was handled
+        try:
+            handled = call()
+        except Exception as err:  # noqa: BLE001
+            return "unclear", f"{type(err).__name__}: {err}"[:160]
+        return ("correct", "handled") if handled is True else ("silent", "not handled")
     try:
         call()
     except SystemExit:  # argparse: the message went to stderr
@@ -308,8 +354,9 @@ def main(argv=None) -> dict:
                 verdict, message = classify(call, words, err.getvalue)
             rows.append({"case": what, "verdict": verdict, "message": message})
             print(f"{verdict:8s} {what}: {message}")
-    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("clear", "unclear", "silent")}
-    print(f"\n{len(rows)} inputs tried: {counts['clear']} clear errors, {counts['unclear']} unclear, {counts['silent']} silent")
+    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("clear", "correct", "unclear", "silent")}
+    print(f"\n{len(rows)} inputs tried: {counts['clear']} clear errors, {counts['correct']} handled correctly, "
+          f"{counts['unclear']} unclear, {counts['silent']} silent")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"counts": counts, "cases": rows}, indent=2))
     if args.check and (counts["unclear"] or counts["silent"]):

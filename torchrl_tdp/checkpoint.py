@@ -59,7 +59,6 @@ def save_checkpoint(path: str | Path, bundle: dict[str, Any]) -> Path:
     missing = [k for k in REQUIRED if k not in bundle and k != "format"]
     if missing:
         raise KeyError(f"checkpoint bundle is missing {missing}")
-    path.parent.mkdir(parents=True, exist_ok=True)
     bundle = {"format": FORMAT, "versions": library_versions(), **bundle}
     bundle["sha256"] = content_digest(bundle)
     buffer = io.BytesIO()  # serialized first: a failed file write then raises its own OSError (e.g. no space)

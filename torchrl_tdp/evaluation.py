@@ -5,6 +5,7 @@ decisions per second, denoising network calls per decision, and the mean replann
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import platform
@@ -20,7 +21,7 @@ from torchrl.envs import EnvBase
 from tqdm import tqdm
 
 from torchrl_tdp.envs.scores import normalized_score
-from torchrl_tdp.files import write_json_atomic
+from torchrl_tdp.files import as_json, write_json_atomic
 
 CRITERION_QUANTILES = (0.5, 0.75, 0.9, 0.95, 0.99)  # reported for every rollout of a replanning criterion
 
@@ -57,7 +58,7 @@ class RoundStore:
 
     def __init__(self, directory: str | Path, key: Mapping[str, Any]):
         self.directory = Path(directory)
-        self.key = json.loads(json.dumps(key, sort_keys=True, default=str))  # as it reads back from disk
+        self.key = as_json(key)
 
     def path(self, r: int) -> Path:
         return self.directory / f"round_{r}.json"
@@ -81,6 +82,7 @@ class RoundStore:
         write_json_atomic(self.path(record["round"]), {"key": self.key, "record": record})
 
 
+@functools.cache
 def cpu_model() -> str:
     """The CPU this process runs on (``/proc/cpuinfo``'s model name, else the platform's): episodes
     reproduce bit for bit on the same CPU model, and only statistically on another (MuJoCo

@@ -50,6 +50,17 @@ def write_json_atomic(path: str | Path, payload: Any, **dump_kwargs: Any) -> Pat
     return atomic_write(path, (json.dumps(payload, **{"indent": 2, **dump_kwargs}) + "\n").encode())
 
 
+def as_json(value: Any) -> Any:
+    """``value`` as it reads back from a JSON file (keys sorted, tuples as lists, other objects as
+    their ``str``): what a saved key is compared with.
+
+    Examples:
+        >>> as_json({"b": (1, 2), "a": 1.5})
+        {'a': 1.5, 'b': [1, 2]}
+    """
+    return json.loads(json.dumps(value, sort_keys=True, default=str))
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

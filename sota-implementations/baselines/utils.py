@@ -42,8 +42,9 @@ CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": num
                 "algo.tau": number(0, 1, low_open=True)}
 ALGO_RULES = {
     "iql": {**CRITIC_RULES, "algo.expectile": number(0, 1, low_open=True), "algo.temperature": number(0, 1e6, low_open=True)},
-    "cql": {**CRITIC_RULES, "algo.alpha_lr": number(0, 1, low_open=True), "algo.min_q_weight": number(0, 1e6), "algo.temperature": number(0, 1e6, low_open=True),
-            "algo.num_random": integer(1), "algo.bc_steps": integer(0)},
+    "cql": {**CRITIC_RULES, "algo.alpha_lr": number(0, 1, low_open=True), "algo.min_q_weight": number(0, 1e6),
+            "algo.temperature": number(0, 1e6, low_open=True), "algo.num_random": integer(1),
+            "algo.bc_steps": integer(0)},
     "td3bc": {**CRITIC_RULES, "algo.alpha": number(0, 1e6), "algo.policy_noise": number(0, 1e6),
               "algo.noise_clip": number(0, 1e6), "algo.policy_update_delay": integer(1)},
     "bc": {},
@@ -64,12 +65,13 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.algo.reward_normalization not in ("returns", "none"):
         raise ValueError(f"config algo.reward_normalization={cfg.algo.reward_normalization!r} is invalid: "
                          "expected returns or none")
-    for key in ("hidden_sizes", "critic_hidden_sizes"):
+    for key, nullable in (("hidden_sizes", False), ("critic_hidden_sizes", True)):
         hidden = cfg.algo[key]
-        if (key == "hidden_sizes" or hidden is not None) and (
-                not hidden or not all(integer(1)[0](h) for h in hidden)):
+        if nullable and hidden is None:
+            continue
+        if not hidden or not all(integer(1)[0](h) for h in hidden):
             raise ValueError(f"config algo.{key}={hidden!r} is invalid: expected a list of integers >= 1"
-                             + (" or null (hidden_sizes)" if key == "critic_hidden_sizes" else ""))
+                             + (" or null (hidden_sizes)" if nullable else ""))
     if cfg.algo.init not in ("torch", "corl"):
         raise ValueError(f"config algo.init={cfg.algo.init!r} is invalid: expected torch (torch's default "
                          "initialization) or corl (CORL's)")

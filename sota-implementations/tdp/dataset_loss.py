@@ -27,8 +27,8 @@ from utils import make_dataset, make_losses, set_cpu_math, validate_config  # no
 
 from torchrl_tdp.data import load_offline_data  # noqa: E402
 from torchrl_tdp.evaluation import dataset_losses, standard_error  # noqa: E402
-from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.files import write_json_atomic  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
 
 
 def _mean_se(values) -> tuple[float, float]:

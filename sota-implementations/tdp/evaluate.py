@@ -16,11 +16,11 @@ planners evaluated earlier on the same checkpoint stay.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import hydra
 import numpy as np
@@ -45,7 +45,7 @@ from utils import (  # noqa: E402
 from torchrl_tdp.checkpoint import content_digest  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
-from torchrl_tdp.files import atomic_write, write_json_atomic  # noqa: E402
+from torchrl_tdp.files import as_json, atomic_write, write_json_atomic  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
@@ -95,10 +95,9 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
     validate_config(cfg)
     dist_info = init_distributed(cfg)
     try:
-        if not dist_info.is_main:
-            return _evaluate(cfg, dist_info)
-        check_writable(Path(cfg.evaluate.out_dir))  # before the lock creates it, and before any rollout
-        with FolderLock(cfg.evaluate.out_dir, "evaluation"):
+        if dist_info.is_main:
+            check_writable(Path(cfg.evaluate.out_dir))  # before the lock creates it, and before any rollout
+        with FolderLock(cfg.evaluate.out_dir, "evaluation") if dist_info.is_main else contextlib.nullcontext():
             return _evaluate(cfg, dist_info)
     finally:
         if dist_info.world_size > 1:
@@ -165,7 +164,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
                      "replanned": td[0]["planner", "replanned"].reshape(-1).tolist(),
                      "snapshots": [[step, plans.tolist(), states.tolist()] for step, plans, states in
                                    _maze_snapshots(td, list(cfg.evaluate.plot_steps), obs_norm)] if is_maze else []}
-            write_json_atomic(curve_path, {"key": _as_json(key), "curve": curve}, indent=None)
+            write_json_atomic(curve_path, {"key": as_json(key), "curve": curve}, indent=None)
         else:
             curve = _kept_curve(curve_path, key)
         if curve is not None:
@@ -218,12 +217,7 @@ def _kept_curve(path: Path, key: dict) -> dict | None:
         kept = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None  # a plot is not worth failing a finished evaluation for: it is drawn again on the next full run
-    return kept.get("curve") if kept.get("key") == _as_json(key) else None
-
-
-def _as_json(value: Any) -> Any:
-    """``value`` as it reads back from a JSON file."""
-    return json.loads(json.dumps(value, sort_keys=True, default=str))
+    return kept.get("curve") if kept.get("key") == as_json(key) else None
 
 
 @hydra.main(config_path="../../configs", config_name="config", version_base="1.3")

@@ -19,8 +19,8 @@ from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS, OfflineData
 from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
-from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 from torchrl_tdp.files import FolderLock  # noqa: F401  (the recipes import it from here)
+from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 from torchrl_tdp.runs import (  # noqa: F401  (the recipes import them from here)
     check_rules,
     check_writable,

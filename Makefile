@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet --upgrade pip
 	# exact versions from constraints.txt; torch is pinned in the same command as torchrl so pip
 	# never picks a CUDA build
-	$(PY) -m pip install --quiet -c constraints.txt "torch==2.13.0" -e ".[all,test]"
+	$(PY) -m pip install --quiet -c constraints.txt "torch==2.13.0" -e ".[all,test,docs]"
 	touch $@
 
 setup: $(VENV)/.installed
@@ -27,3 +27,8 @@ export MINARI_DATASETS_PATH ?= $(CURDIR)/.minari
 .PHONY: demo
 demo: setup
 	$(PY) sota-implementations/tdp/demo.py
+
+# the documentation (docs/): API reference, guides and the tutorials, executed; warnings are errors
+.PHONY: docs
+docs: setup
+	$(VENV)/bin/sphinx-build -W --keep-going -b html docs build/docs

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 
 from torchrl_tdp.checkpoint import load_checkpoint
-from torchrl_tdp.cli import planner_overrides
+from torchrl_tdp.zoo import planner_overrides
 from torchrl_tdp.envs.builders import close_env, env_from_spec, make_env
 from torchrl_tdp.loading import load_planner
 

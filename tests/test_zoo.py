@@ -20,7 +20,7 @@ def test_each_zoo_model_is_the_one_its_manifest_describes(name):
 
 
 def test_tdp_evaluate_reads_planner_overrides_and_refuses_others():
-    from torchrl_tdp.cli import planner_overrides
+    from torchrl_tdp.zoo import planner_overrides
 
     parsed = planner_overrides(["planners.tdp.threshold=3.5", "planners.tdp.replan=interval",
                                 "planners.tdp.top_m=1", "planners.tdp.threshold=inf"], "tdp")

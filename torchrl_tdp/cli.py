@@ -43,28 +43,6 @@ def evaluate(argv: list[str] | None = None) -> None:
     one_line_errors("tdp-evaluate", evaluate_model, argv)
 
 
-def _value(text: str) -> Any:
-    """A hydra override's value: int, float (``inf`` too), bool, null, else the string."""
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return {"true": True, "false": False, "null": None}.get(text.lower(), text)
-
-
-def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
-    """``planners.<planner>.<key>=<value>`` hydra overrides -> ``{key: value}``."""
-    out = {}
-    for item in overrides:
-        key, sep, value = item.partition("=")
-        parts = key.split(".")
-        if not sep or len(parts) != 3 or parts[0] != "planners" or parts[1] != planner:
-            raise ValueError(f"override {item!r} is not of the form planners.{planner}.<key>=<value>")
-        out[parts[2]] = _value(value)
-    return out
-
-
 def evaluate_model(argv: list[str] | None = None) -> dict[str, Any]:
     """``tdp-evaluate MODEL``: MODEL is a zoo name (``zoo/manifest.json``) or a checkpoint path.
     ``--cell NAME`` takes the planner and settings a zoo model's cell was evaluated with (e.g.
@@ -86,7 +64,7 @@ def evaluate_model(argv: list[str] | None = None) -> dict[str, Any]:
     from torchrl_tdp.envs import close_env, env_from_spec, make_env
     from torchrl_tdp.evaluation import evaluate_planner
     from torchrl_tdp.loading import load_planner
-    from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
+    from torchrl_tdp.zoo import ZOO, planner_overrides, zoo_cell, zoo_checkpoint
 
     zoo_dir = args.zoo or ZOO
     path = Path(args.model)
@@ -94,12 +72,10 @@ def evaluate_model(argv: list[str] | None = None) -> dict[str, Any]:
     if not path.is_file():
         path = zoo_checkpoint(args.model, zoo_dir)
         if args.cell:
-            cells = read_manifest(zoo_dir)["models"][args.model]["scores"]
-            if args.cell not in cells:
-                parser.error(f"zoo model {args.model} has no cell {args.cell!r}: it has {sorted(cells)}")
-            planner_name = cells[args.cell]["planner"]
-            overrides = [*cells[args.cell]["overrides"], *overrides]
-            args.seed = cells[args.cell]["seed"] if args.seed is None else args.seed
+            cell = zoo_cell(args.model, args.cell, zoo_dir)
+            planner_name = cell["planner"]
+            overrides = [*cell["overrides"], *overrides]
+            args.seed = cell["seed"] if args.seed is None else args.seed
     elif args.cell:
         parser.error("--cell needs a zoo model name, not a checkpoint path")
     for flag in ("episodes", "num_envs", "threads", "max_steps"):

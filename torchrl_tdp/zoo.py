@@ -5,6 +5,7 @@ profile, training seed and steps, dataset id and fingerprint, and the scores it 
 
     path = zoo_checkpoint("hopper_medium-cpu-s0")          # verified against the manifest
     planner = torchrl_tdp.load_planner(path, "tdp")
+    planner = zoo_planner("hopper_medium-cpu-s0", "tdp")   # as Table 1's tdp cell ran it
     # or: python sota-implementations/tdp/evaluate.py task=hopper_medium evaluate.checkpoint=<path>
 """
 from __future__ import annotations
@@ -91,6 +92,60 @@ def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
         if path.name not in listed:
             problems.append(f"{path.name} is in the zoo but not in its manifest")
     return problems
+
+
+def zoo_cell(name: str, cell: str, zoo_dir: Path = ZOO) -> dict[str, Any]:
+    """The manifest's record of zoo model ``name``'s evaluation ``cell`` (e.g. ``"tdp"``): its
+    ``planner``, ``overrides`` (``planners.<planner>.<key>=<value>``, e.g. the calibrated
+    threshold), evaluation ``seed``, ``episodes`` and ``score_mean`` / ``score_se``."""
+    models = read_manifest(zoo_dir)["models"]
+    if name not in models:
+        raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(models)}")
+    cells = models[name].get("scores", {})
+    if cell not in cells:
+        raise KeyError(f"zoo model {name} has no cell {cell!r}: it has {sorted(cells)}")
+    return cells[cell]
+
+
+def _value(text: str) -> Any:
+    """A hydra override's value: int, float (``inf`` too), bool, null, else the string."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False, "null": None}.get(text.lower(), text)
+
+
+def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
+    """``planners.<planner>.<key>=<value>`` hydra overrides -> ``{key: value}``."""
+    out = {}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        parts = key.split(".")
+        if not sep or len(parts) != 3 or parts[0] != "planners" or parts[1] != planner:
+            raise ValueError(f"override {item!r} is not of the form planners.{planner}.<key>=<value>")
+        out[parts[2]] = _value(value)
+    return out
+
+
+def zoo_planner(name: str, cell: str = "tdp", zoo_dir: Path = ZOO, **overrides: Any):
+    """Zoo model ``name``'s planner with the settings its evaluation ``cell`` ran with (the
+    cell's planner and overrides, e.g. Table 1's ``tdp`` with its calibrated threshold), then
+    ``overrides``; a ready :class:`~torchrl_tdp.planners.DiffusionPlannerBase` (see
+    :func:`~torchrl_tdp.load_planner`).
+
+    Examples:
+        >>> from torchrl_tdp.zoo import zoo_planner
+        >>> planner = zoo_planner("hopper_medium-cpu-s0", "tdp", num_candidates=8, top_m=2)
+        >>> type(planner).__name__, planner.num_candidates, planner.eval_env_spec["id"]
+        ('TemporalDiffusionPlanner', 8, 'Hopper-v5')
+    """
+    from torchrl_tdp.loading import load_planner
+
+    record = zoo_cell(name, cell, zoo_dir)
+    settings = {**planner_overrides(record["overrides"], record["planner"]), **overrides}
+    return load_planner(zoo_checkpoint(name, zoo_dir), record["planner"], **settings)
 
 
 def zoo_checkpoint(name: str, zoo_dir: Path = ZOO) -> Path:

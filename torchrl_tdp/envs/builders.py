@@ -20,7 +20,6 @@ from torchrl.envs import (
 )
 
 
-
 def register_robotics() -> None:
     """Register gymnasium-robotics' envs (PointMaze, FrankaKitchen) with gymnasium."""
     import gymnasium as gym
@@ -62,9 +61,13 @@ def make_env(
     """
     factory: Callable[[], EnvBase] = lambda: make_base_env(env_id, env_kwargs, observation_keys)  # noqa: E731
     env = factory() if num_envs == 1 else (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
-    if primer_from is not None:
-        env = TransformedEnv(env, primer_from.make_tensordict_primer())
-    return env
+    if primer_from is None:
+        return env
+    primers = primer_from.make_tensordict_primer()
+    if isinstance(env, TransformedEnv):
+        env.append_transform(primers)
+        return env
+    return TransformedEnv(env, primers)
 
 
 def env_from_spec(spec: dict[str, Any]) -> tuple[str, dict[str, Any]]:

@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 setup: $(VENV)/.installed
 
 test: setup
-	$(PY) -m pytest tests
+	$(PY) -m pytest
 
 # the wheel with its core dependencies only, in a fresh venv: tdp-evaluate runs, tdp-generate names its extras
 core-install:

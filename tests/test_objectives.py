@@ -159,17 +159,6 @@ def test_triangular_crop_is_tied_to_the_level():
         assert float(out["mean_level"]) == pytest.approx(K - (horizon - 1) / 2)
 
 
-def test_docstring_examples_run():
-    import doctest
-
-    import torchrl_tdp.objectives.diffusion as diffusion_module
-    import torchrl_tdp.objectives.inverse_dynamics as inverse_module
-
-    for module in (diffusion_module, inverse_module):
-        result = doctest.testmod(module)
-        assert result.attempted > 0 and result.failed == 0, module.__name__
-
-
 def test_inverse_dynamics_loss_reductions_and_leading_dims():
     g = torch.Generator().manual_seed(0)
     td = toy_segments(8, g)

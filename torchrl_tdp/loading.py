@@ -26,7 +26,15 @@ def normalizers_from_bundle(bundle: dict) -> tuple[Normalizer, Normalizer]:
 
 
 def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.ModuleDict, Normalizer, Normalizer]:
-    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers."""
+    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers.
+
+    Examples:
+        >>> import torchrl_tdp
+        >>> from torchrl_tdp.zoo import zoo_checkpoint
+        >>> bundle, models, obs_norm, act_norm = torchrl_tdp.load_trained(zoo_checkpoint("hopper_medium-cpu-s0"))
+        >>> sorted(models.keys()), bundle["step"], obs_norm.dim, act_norm.dim
+        (['denoiser', 'value'], 40000, 11, 3)
+    """
     bundle = load_checkpoint(path)
     models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
     weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
@@ -59,6 +67,13 @@ def load_planner(
     observation entries it concatenates), ``dataset_id`` and ``ref_scores``.
     Actions are clipped to ``action_spec``'s bounds; without one, to the bounds of the
     checkpoint's evaluation env (``eval_env_spec``), when it records one.
+
+    Examples:
+        >>> import torchrl_tdp
+        >>> from torchrl_tdp.zoo import zoo_checkpoint
+        >>> planner = torchrl_tdp.load_planner(zoo_checkpoint("hopper_medium-cpu-s0"), "diffuser", num_candidates=8)
+        >>> type(planner).__name__, planner.num_candidates, planner.dataset_id
+        ('DiffuserPlanner', 8, 'minari:tdp/hopper/medium-v0')
     """
     bundle, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
     if action_spec is None and bundle.get("eval_env_spec"):

@@ -24,6 +24,18 @@ TRAINING_ONLY = ("ema", "ema_state", "optimizer", "rng_state", "rng_states", "cu
 
 
 def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes, as hex, read in 1 MiB blocks.
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from torchrl_tdp.zoo import file_sha256
+        >>> path = Path(tempfile.mkdtemp()) / "empty"
+        >>> path.write_bytes(b"")
+        0
+        >>> file_sha256(path)
+        'e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855'
+    """
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -32,7 +44,13 @@ def file_sha256(path: Path) -> str:
 
 
 def slim_bundle(bundle: dict[str, Any]) -> dict[str, Any]:
-    """An inference checkpoint: the EMA weights as ``models``, no optimizer or RNG state."""
+    """An inference checkpoint: the EMA weights as ``models``, no optimizer or RNG state.
+
+    Examples:
+        >>> from torchrl_tdp.zoo import slim_bundle
+        >>> sorted(slim_bundle({"models": {"w": 1}, "ema": {"w": 2}, "optimizer": {}, "step": 5}).items())
+        [('models', {'w': 2}), ('step', 5)]
+    """
     slim = {k: v for k, v in bundle.items() if k not in TRAINING_ONLY and k not in ("format", "versions", "sha256")}
     if bundle.get("ema") is not None:
         slim["models"] = bundle["ema"]
@@ -40,6 +58,14 @@ def slim_bundle(bundle: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_manifest(zoo_dir: Path = ZOO) -> dict[str, Any]:
+    """The zoo's ``manifest.json`` (``{"models": {name: entry}}``; no models if there is none).
+
+    Examples:
+        >>> from torchrl_tdp.zoo import read_manifest
+        >>> entry = read_manifest()["models"]["hopper_medium-cpu-s0"]
+        >>> entry["profile"], entry["steps"], entry["dataset_id"]
+        ('cpu', 40000, 'minari:tdp/hopper/medium-v0')
+    """
     path = Path(zoo_dir) / MANIFEST
     return json.loads(path.read_text()) if path.exists() else {"models": {}}
 
@@ -50,7 +76,16 @@ def _write_manifest(zoo_dir: Path, manifest: dict) -> None:
 
 def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir: Path = ZOO) -> dict[str, Any]:
     """Slim ``checkpoint`` into ``<zoo_dir>/<name>.pt`` and record it (with ``info``, e.g. the
-    task and the scores it produced) in the manifest; returns the entry."""
+    task and the scores it produced) in the manifest; returns the entry.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_tdp.zoo import add_to_zoo, check_zoo, zoo_checkpoint
+        >>> folder = tempfile.mkdtemp()
+        >>> entry = add_to_zoo(zoo_checkpoint("hopper_medium-cpu-s0"), "my-model", {"scores": {}}, zoo_dir=folder)
+        >>> entry["file"], entry["steps"], check_zoo(folder)
+        ('my-model.pt', 40000, [])
+    """
     zoo_dir = Path(zoo_dir)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     bundle = load_checkpoint(checkpoint)
@@ -74,7 +109,13 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
 
 
 def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
-    """Every way the zoo's files disagree with its manifest (empty when they agree)."""
+    """Every way the zoo's files disagree with its manifest (empty when they agree).
+
+    Examples:
+        >>> from torchrl_tdp.zoo import check_zoo
+        >>> check_zoo()                                         # the repository's zoo agrees with its manifest
+        []
+    """
     zoo_dir = Path(zoo_dir)
     manifest = read_manifest(zoo_dir)
     problems = []
@@ -97,7 +138,14 @@ def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
 def zoo_cell(name: str, cell: str, zoo_dir: Path = ZOO) -> dict[str, Any]:
     """The manifest's record of zoo model ``name``'s evaluation ``cell`` (e.g. ``"tdp"``): its
     ``planner``, ``overrides`` (``planners.<planner>.<key>=<value>``, e.g. the calibrated
-    threshold), evaluation ``seed``, ``episodes`` and ``score_mean`` / ``score_se``."""
+    threshold), evaluation ``seed``, ``episodes`` and ``score_mean`` / ``score_se``.
+
+    Examples:
+        >>> from torchrl_tdp.zoo import zoo_cell
+        >>> cell = zoo_cell("hopper_medium-cpu-s0", "tdp")
+        >>> cell["planner"], cell["episodes"], cell["overrides"][0].split("=")[0]
+        ('tdp', 15, 'planners.tdp.threshold')
+    """
     models = read_manifest(zoo_dir)["models"]
     if name not in models:
         raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(models)}")
@@ -118,7 +166,13 @@ def _value(text: str) -> Any:
 
 
 def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
-    """``planners.<planner>.<key>=<value>`` hydra overrides -> ``{key: value}``."""
+    """``planners.<planner>.<key>=<value>`` hydra overrides -> ``{key: value}``.
+
+    Examples:
+        >>> from torchrl_tdp.zoo import planner_overrides
+        >>> planner_overrides(["planners.tdp.threshold=3.5", "planners.tdp.replan=state"], "tdp")
+        {'threshold': 3.5, 'replan': 'state'}
+    """
     out = {}
     for item in overrides:
         key, sep, value = item.partition("=")
@@ -149,7 +203,13 @@ def zoo_planner(name: str, cell: str = "tdp", zoo_dir: Path = ZOO, **overrides: 
 
 
 def zoo_checkpoint(name: str, zoo_dir: Path = ZOO) -> Path:
-    """The path of zoo model ``name``, after checking it against its manifest entry."""
+    """The path of zoo model ``name``, after checking it against its manifest entry.
+
+    Examples:
+        >>> from torchrl_tdp.zoo import zoo_checkpoint
+        >>> zoo_checkpoint("hopper_medium-cpu-s0").name
+        'hopper_medium-cpu-s0.pt'
+    """
     manifest = read_manifest(zoo_dir)
     if name not in manifest["models"]:
         raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(manifest['models'])}")

@@ -13,6 +13,15 @@ class Normalizer(nn.Module):
     ``"gaussian"``: ``loc`` the mean, ``scale`` the standard deviation (Diffuser's
     GaussianNormalizer). ``"limits"``: maps ``[min, max]`` to ``[-1, 1]``. Constant dimensions
     get ``scale = 1``. ``loc`` and ``scale`` are buffers, so they are in the ``state_dict``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.data import Normalizer
+        >>> norm = Normalizer(loc=torch.tensor([1.0, -1.0]), scale=torch.tensor([2.0, 0.5]))
+        >>> norm.normalize(torch.tensor([3.0, 0.0]))
+        tensor([1., 2.])
+        >>> norm.unnormalize(torch.tensor([1.0, 2.0]))
+        tensor([3., 0.])
     """
 
     def __init__(self, loc: torch.Tensor, scale: torch.Tensor, kind: str = "gaussian"):
@@ -43,12 +52,15 @@ class Normalizer(nn.Module):
 
     @property
     def dim(self) -> int:
+        """The size of the last dimension it normalizes."""
         return self.loc.numel()
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """``(x - loc) / scale`` over the last dimension."""
         return (x - self.loc) / self.scale
 
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """``x * scale + loc``, the inverse of :meth:`normalize`."""
         return x * self.scale + self.loc
 
     def extra_repr(self) -> str:

@@ -30,7 +30,23 @@ DEFAULT_OBSERVATION_KEYS = ("observation", "desired_goal")
 @dataclass
 class OfflineData:
     """Flat transitions ``[N]``: ``observation``, ``action``, ``episode``, ``step`` and
-    ``("next", observation | reward | terminated | truncated | done)``, plus metadata."""
+    ``("next", observation | reward | terminated | truncated | done)``, plus metadata.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import OfflineData
+        >>> n = 20                                              # 2 episodes of 10 steps
+        >>> last = (torch.arange(n) % 10 == 9).unsqueeze(-1)
+        >>> steps = TensorDict({"observation": torch.randn(n, 3), "action": torch.rand(n, 2), "episode": torch.arange(n) // 10,
+        ...     "step": torch.arange(n) % 10, "next": {"observation": torch.randn(n, 3), "reward": torch.ones(n, 1),
+        ...     "terminated": torch.zeros(n, 1, dtype=torch.bool), "truncated": last, "done": last}}, [n])
+        >>> data = OfflineData(steps, dataset_id="toy", ref_min_score=0.0, ref_max_score=20.0)
+        >>> data.obs_dim, data.action_dim, data.num_episodes, data.episode_returns().tolist()
+        (3, 2, 2, [10.0, 10.0])
+        >>> float(data.normalized_score(10.0))
+        50.0
+    """
 
     transitions: TensorDict
     dataset_id: str
@@ -42,14 +58,17 @@ class OfflineData:
 
     @property
     def obs_dim(self) -> int:
+        """The observation size."""
         return self.transitions["observation"].shape[-1]
 
     @property
     def action_dim(self) -> int:
+        """The action size."""
         return self.transitions["action"].shape[-1]
 
     @property
     def num_episodes(self) -> int:
+        """How many episodes the transitions hold."""
         return int(self.transitions["episode"].unique().numel())
 
     def episode_returns(self) -> torch.Tensor:
@@ -133,7 +152,15 @@ def parse_spec(spec: str) -> tuple[str, str]:
 
 
 def load_offline_data(spec: str, *, download: bool = False, observation_keys=DEFAULT_OBSERVATION_KEYS) -> OfflineData:
-    """Load a dataset spec as :class:`OfflineData` (see module docstring)."""
+    """Load a dataset spec as :class:`OfflineData` (see module docstring).
+
+    Examples:
+        >>> from torchrl_tdp.data import load_offline_data
+        >>> load_offline_data("nope:hopper")
+        Traceback (most recent call last):
+            ...
+        ValueError: unknown dataset spec 'nope:hopper': expected 'minari:<dataset id>' (e.g. minari:tdp/pointmaze/umaze-dense-v0) or 'd4rl:<name>' (e.g. d4rl:hopper-medium-v2)
+    """
     source, name = parse_spec(spec)
     if source == "minari":
         return load_minari(name, download=download, observation_keys=observation_keys)

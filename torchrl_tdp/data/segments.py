@@ -23,6 +23,15 @@ class SegmentSampler(Sampler):
 
     Episode boundaries are read once from the storage's ``traj_key`` entry (the dataset is
     static). Writes ``mask [B, H]`` into the sampled tensordict.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import make_segment_buffer
+        >>> steps = TensorDict({"episode": torch.tensor([0, 0, 0, 1, 1]), "x": torch.arange(5.0)}, [5])
+        >>> buffer = make_segment_buffer(steps, horizon=2, batch_size=3, generator=torch.Generator().manual_seed(0))
+        >>> type(buffer.sampler).__name__, buffer.sample().shape
+        ('SegmentSampler', torch.Size([3, 2]))
     """
 
     def __init__(self, horizon: int, traj_key: str = "episode", generator: torch.Generator | None = None):
@@ -44,6 +53,7 @@ class SegmentSampler(Sampler):
         return self._episode_end
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        """Indices ``[batch_size, horizon]`` of ``batch_size`` segments (repeating an episode's last step past its end) and their ``mask``."""
         episode_end = self._boundaries(storage)
         starts = torch.randint(0, episode_end.numel(), (batch_size,), generator=self.generator)
         raw = starts.unsqueeze(-1) + torch.arange(self.horizon)
@@ -54,15 +64,19 @@ class SegmentSampler(Sampler):
         self._episode_end = None
 
     def dumps(self, path):
+        """Nothing to save: the sampler's state is its episode table, read from the storage."""
         pass
 
     def loads(self, path):
+        """Nothing to load (see :meth:`dumps`)."""
         pass
 
     def state_dict(self) -> dict[str, Any]:
+        """An empty state (see :meth:`dumps`)."""
         return {}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Nothing to load (see :meth:`dumps`)."""
         pass
 
 
@@ -74,6 +88,17 @@ def flat_steps(data) -> TensorDictBase:
     replay buffer such as ``MinariExperienceReplay`` or ``D4RLExperienceReplay``, read whole),
     or a TensorDict in their layout (float64 entries, ``[N, 1]`` rewards and flags, and no
     ``episode`` entry as D4RL's: episodes are then cut where ``("next", "done")`` is set).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import flat_steps
+        >>> d4rl_like = TensorDict({"observation": torch.randn(4, 3, dtype=torch.float64), "action": torch.rand(4, 2, dtype=torch.float64),
+        ...     "next": {"reward": torch.ones(4, 1), "terminated": torch.zeros(4, 1, dtype=torch.bool),
+        ...              "done": torch.tensor([[False], [True], [False], [True]])}}, [4])
+        >>> steps = flat_steps(d4rl_like)                       # episodes cut where done is set
+        >>> steps["episode"].tolist(), steps["observation"].dtype
+        ([0, 0, 1, 1], torch.float32)
     """
     if hasattr(data, "transitions"):
         data = data.transitions
@@ -123,6 +148,13 @@ def discounted_returns(
 
     ``termination_penalty`` is added to the reward of steps that terminate an episode (Diffuser
     uses -100 on locomotion); truncated episodes are not bootstrapped.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.data import discounted_returns
+        >>> reward, episode = torch.ones(4), torch.tensor([0, 0, 1, 1])
+        >>> discounted_returns(reward, episode, torch.zeros(4, dtype=torch.bool), discount=0.5)
+        tensor([1.5000, 1.0000, 1.5000, 1.0000])
     """
     if horizon is not None and (int(horizon) != horizon or horizon < 1):
         raise ValueError(f"the return horizon must be an integer >= 1 (or None: to the episode's end), got {horizon}")
@@ -153,7 +185,17 @@ def make_segment_buffer(
     batch_size: int,
     generator: torch.Generator | None = None,
 ) -> TensorDictReplayBuffer:
-    """A replay buffer over flat step data ``[N]`` (with ``episode``) that samples ``[B, H]`` segments."""
+    """A replay buffer over flat step data ``[N]`` (with ``episode``) that samples ``[B, H]`` segments.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import make_segment_buffer
+        >>> steps = TensorDict({"episode": torch.tensor([0, 0, 0, 1, 1]), "x": torch.arange(5.0)}, [5])
+        >>> batch = make_segment_buffer(steps, horizon=3, batch_size=4, generator=torch.Generator().manual_seed(0)).sample()
+        >>> batch.shape, batch["mask"].shape        # mask: False on the padding past an episode's end
+        (torch.Size([4, 3]), torch.Size([4, 3]))
+    """
     if "episode" not in data.keys():
         raise KeyError("segment data needs an 'episode' entry identifying each step's episode")
     buffer = TensorDictReplayBuffer(
@@ -185,6 +227,18 @@ class SegmentDataset:
     ``mask``. TDP_Inv reads the same segments and ignores ``action`` in its diffusion loss
     (``states_only=True``). ``normalizers`` (observation, action) replace the ones fitted on
     ``data``: a checkpoint's, to score its model on other data (:func:`dataset_losses`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import SegmentDataset
+        >>> n = 30                                              # 3 episodes of 10 steps, in D4RL's layout
+        >>> steps = TensorDict({"observation": torch.randn(n, 3), "action": torch.rand(n, 2), "episode": torch.arange(n) // 10,
+        ...     "next": {"reward": torch.ones(n, 1), "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+        >>> data = SegmentDataset(steps, horizon=4, batch_size=8, generator=torch.Generator().manual_seed(0))
+        >>> batch = data.sample()                               # normalized segments from a TorchRL replay buffer
+        >>> batch.shape, batch["observation"].shape, batch["value_target"].shape
+        (torch.Size([8, 4]), torch.Size([8, 4, 3]), torch.Size([8, 4, 1]))
     """
 
     def __init__(
@@ -237,10 +291,12 @@ class SegmentDataset:
 
     @property
     def obs_dim(self) -> int:
+        """The observation size."""
         return self.obs_normalizer.dim
 
     @property
     def action_dim(self) -> int:
+        """The action size."""
         return self.action_normalizer.dim
 
     def sample(self) -> TensorDict:

@@ -13,7 +13,15 @@ import torch
 
 
 def uniform_levels(k: torch.Tensor | int, horizon: int) -> torch.Tensor:
-    """Every position at level ``k`` (classic Diffuser). ``k: [*B]`` -> ``[*B, horizon]``."""
+    """Every position at level ``k`` (classic Diffuser). ``k: [*B]`` -> ``[*B, horizon]``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import uniform_levels
+        >>> uniform_levels(torch.tensor([1, 2]), horizon=3)
+        tensor([[1, 1, 1],
+                [2, 2, 2]])
+    """
     k = torch.as_tensor(k, dtype=torch.long)
     return k.unsqueeze(-1).expand(*k.shape, horizon).clone()
 
@@ -30,6 +38,11 @@ def temporal_levels(
     ``positions_per_level=1`` is TDP's state-action layout; ``2`` is TDP_Inv's, where the level
     falls by ``kappa`` every two positions so that ``s_t`` and ``s_{t+1}`` are both clean.
     ``k: [*B]`` -> ``[*B, horizon]``.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import temporal_levels
+        >>> temporal_levels(3, horizon=6, kappa=2, num_steps=12)
+        tensor([ 3,  5,  7,  9, 11, 12])
     """
     if kappa < 1:
         raise ValueError(f"kappa must be >= 1, got {kappa}")
@@ -46,6 +59,12 @@ def denoising_path(
     Each step lowers a position by at most ``stride`` levels; positions with more to go start
     first so that all of them arrive together on the last step. Positions already at their
     target stay where they are (they condition the others).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import denoising_path
+        >>> [(a.tolist(), b.tolist()) for a, b in denoising_path(torch.tensor([2, 4]), torch.tensor([0, 2]))]
+        [([2, 4], [1, 3]), ([1, 3], [0, 2])]
     """
     if start.shape != target.shape:
         raise ValueError(f"start {tuple(start.shape)} and target {tuple(target.shape)} differ")
@@ -73,6 +92,12 @@ class Stage:
 
     With ``renoise_from`` (the levels ``[T]`` the plan sits at after the append), the plan is
     first noised forward from those levels to the path's first levels (``steps[0][0]``).
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import refinement_schedule
+        >>> stage = refinement_schedule(horizon=4, kappa=1, num_steps=4)
+        >>> stage.append, [(start.tolist(), end.tolist()) for start, end in stage.steps]
+        (1, [([1, 2, 3, 4], [0, 1, 2, 3])])
     """
 
     append: int
@@ -81,7 +106,15 @@ class Stage:
 
 
 def plan_levels(horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1) -> torch.Tensor:
-    """Levels of a finished TDP plan: ``i * kappa`` (``(i // 2) * kappa`` for TDP_Inv)."""
+    """Levels of a finished TDP plan: ``i * kappa`` (``(i // 2) * kappa`` for TDP_Inv).
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import plan_levels
+        >>> plan_levels(horizon=6, kappa=2, num_steps=12)
+        tensor([ 0,  2,  4,  6,  8, 10])
+        >>> plan_levels(horizon=6, kappa=2, num_steps=6, positions_per_level=2)   # TDP_Inv
+        tensor([0, 0, 2, 2, 4, 4])
+    """
     return temporal_levels(0, horizon, kappa, num_steps, positions_per_level)
 
 
@@ -98,6 +131,14 @@ def check_temporal_layout(horizon: int, kappa: int, num_steps: int, positions_pe
     then the last position of a finished plan sits at ``K - kappa``, a refinement appends pure
     noise at ``K`` and costs ``kappa`` calls, and a triangular plan ``K``. Otherwise raises a
     ``ValueError`` naming the consistent alternatives.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import check_temporal_layout
+        >>> check_temporal_layout(horizon=20, kappa=1, num_steps=20)
+        >>> check_temporal_layout(horizon=20, kappa=2, num_steps=20)
+        Traceback (most recent call last):
+            ...
+        ValueError: a temporal layout needs num_steps == horizon / positions_per_level * kappa, but num_steps=20, horizon=20, positions_per_level=1, kappa=2 (20 * 2 = 40): use num_steps=40 or kappa=1 or horizon=10
     """
     if horizon < 1 or kappa < 1 or num_steps < 1 or positions_per_level not in (1, 2):
         raise ValueError(
@@ -124,7 +165,13 @@ def check_temporal_layout(horizon: int, kappa: int, num_steps: int, positions_pe
 
 
 def derive_kappa(horizon: int, num_steps: int, positions_per_level: int = 1) -> int:
-    """``kappa = K / S`` (the paper's choice), checked by :func:`check_temporal_layout`."""
+    """``kappa = K / S`` (the paper's choice), checked by :func:`check_temporal_layout`.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import derive_kappa
+        >>> derive_kappa(horizon=20, num_steps=20), derive_kappa(horizon=20, num_steps=20, positions_per_level=2)
+        (1, 2)
+    """
     kappa = max(num_steps // groups(horizon, positions_per_level), 1)
     check_temporal_layout(horizon, kappa, num_steps, positions_per_level)
     return kappa
@@ -143,6 +190,12 @@ def triangular_schedule(
     final layout raised by ``(S - 1 - s) * kappa``). ``mode="full"`` runs the same levels at full
     length: positions not yet "appended" are held at pure noise (level ``K``), so every input is a
     full-length temporal layout ``min(k + (i // ppl) * kappa, K)``.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import triangular_schedule
+        >>> (stage,) = triangular_schedule(horizon=4, kappa=1, num_steps=4)   # K = 4 calls
+        >>> [a.tolist() for a, _ in stage.steps] + [stage.steps[-1][1].tolist()]
+        [[4, 4, 4, 4], [3, 4, 4, 4], [2, 3, 4, 4], [1, 2, 3, 4], [0, 1, 2, 3]]
     """
     check_temporal_layout(horizon, kappa, num_steps, positions_per_level)
     final = plan_levels(horizon, kappa, num_steps, positions_per_level)
@@ -175,6 +228,12 @@ def refinement_schedule(
     (capped at ``K``), so that the near future, almost clean in the carried plan, can still
     follow the observed state; every layout on the way is the temporal layout of start level
     ``depth`` and below, so a model trained for TDP runs it unchanged.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import refinement_schedule
+        >>> stage = refinement_schedule(horizon=4, kappa=1, num_steps=4)
+        >>> [(a.tolist(), b.tolist()) for a, b in stage.steps]           # kappa = 1 call
+        [([1, 2, 3, 4], [0, 1, 2, 3])]
     """
     check_temporal_layout(horizon, kappa, num_steps, positions_per_level)
     if not 0 <= depth <= num_steps - kappa:
@@ -194,6 +253,12 @@ def full_schedule(horizon: int, num_steps: int, start_level: int | None = None, 
     Without ``start_level`` the plan starts as pure noise at K (``stride=1``: Diffuser;
     ``stride>1``: DDIM-style striding). With it, the stage is a warm start: a clean previous plan
     is re-noised from level 0 to ``start_level`` (``renoise_from``) and denoised from there.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import full_schedule
+        >>> stage = full_schedule(horizon=4, num_steps=10, stride=5)   # DDIM with stride 5: 2 calls
+        >>> [(a.tolist(), b.tolist()) for a, b in stage.steps]
+        [([10, 10, 10, 10], [5, 5, 5, 5]), ([5, 5, 5, 5], [0, 0, 0, 0])]
     """
     clean = uniform_levels(0, horizon)
     start = uniform_levels(num_steps if start_level is None else start_level, horizon)
@@ -232,6 +297,19 @@ class LevelSampler:
     ``L < H`` tied to the start level as in the paper (positions at level ``>= K`` cut off, the
     appended one kept) and temporal rows of that length. ``noisy_only`` drops layouts with no
     noisy position (nothing to denoise; the value guide keeps them: it ranks finished plans).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import LevelSampler
+        >>> sampler = LevelSampler(horizon=4, num_steps=4, kappa=1, layout="temporal")
+        >>> sampler.layouts                      # every start level k: levels min(k + i, K) per position i
+        tensor([[0, 1, 2, 3],
+                [1, 2, 3, 4],
+                [2, 3, 4, 4],
+                [3, 4, 4, 4],
+                [4, 4, 4, 4]])
+        >>> sampler.sample(3, generator=torch.Generator().manual_seed(0)).shape
+        torch.Size([3, 4])
     """
 
     def __init__(

@@ -27,6 +27,11 @@ class GuideConfig:
     ``"mean"`` (the paper's eq. 1, classifier guidance: ``mu + scale * Sigma * grad J``) leaves
     the denoiser's input alone and adds the shift to the posterior mean. Positions at
     ``level <= t_stopgrad`` get no gradient (Diffuser's ``t < t_stopgrad`` with 0-based ``t``).
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import GuideConfig
+        >>> GuideConfig(scale=0.1, n_guide_steps=2)
+        GuideConfig(scale=0.1, n_guide_steps=2, t_stopgrad=2, scale_grad_by_std=True, apply_to='input')
     """
 
     scale: float = 0.1
@@ -51,6 +56,15 @@ def value_and_grad(value_fn: Network, x: torch.Tensor, levels: torch.Tensor) -> 
 
     Works inside ``torch.no_grad()`` and ``torch.inference_mode()`` (as TorchRL's evaluation
     hooks call policies): gradients are computed on fresh copies of the inputs.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import value_and_grad
+        >>> from torchrl_tdp.modules import ValueNetwork
+        >>> value = ValueNetwork(3, 4, dim=8, dim_mults=(1, 2))
+        >>> j, grad = value_and_grad(value, torch.randn(2, 4, 3), torch.zeros(2, 4, dtype=torch.long))
+        >>> j.shape, grad.shape
+        (torch.Size([2]), torch.Size([2, 4, 3]))
     """
     with torch.inference_mode(False), torch.enable_grad():
         x = x.clone().requires_grad_(True)
@@ -87,6 +101,19 @@ def reverse_step(
     each guidance step and after the update. ``noise_scale`` multiplies the sampled noise (a
     sampling temperature below 1 draws plans nearer the model's mode). ``validate=False`` skips
     the level checks (host syncs) for schedules known to be valid.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule, reverse_step
+        >>> from torchrl_tdp.modules import TemporalUnet
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> schedule, denoiser = DiffusionSchedule(4), TemporalUnet(3, 4, dim=8, dim_mults=(1, 2))
+        >>> x = torch.randn(2, 4, 3)
+        >>> levels = torch.tensor([1, 2, 3, 4])
+        >>> x_next, value = reverse_step(denoiser, schedule, x, levels, levels - 1)
+        >>> x_next.shape, value is None               # no value_fn: no guidance, no value
+        (torch.Size([2, 4, 3]), True)
     """
     condition = condition or (lambda z: z)
     batch_shape = x.shape[:-1]
@@ -133,7 +160,16 @@ def reverse_step(
 
 
 def condition_first_state(x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-    """Inpaint the observed state: ``x[..., 0, :obs_dim] = state`` (``state: [B, obs_dim]``)."""
+    """Inpaint the observed state: ``x[..., 0, :obs_dim] = state`` (``state: [B, obs_dim]``).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import condition_first_state
+        >>> plan = torch.zeros(2, 3, 4)          # [B, T, obs_dim + act_dim] with obs_dim 2
+        >>> condition_first_state(plan, torch.ones(2, 2))[:, 0]
+        tensor([[1., 1., 0., 0.],
+                [1., 1., 0., 0.]])
+    """
     x = x.clone()
     x[..., 0, : state.shape[-1]] = state
     return x

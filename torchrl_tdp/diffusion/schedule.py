@@ -13,7 +13,13 @@ from torch import nn
 
 
 def cosine_beta_schedule(num_steps: int, s: float = 0.008) -> torch.Tensor:
-    """Diffuser's cosine schedule (Nichol & Dhariwal, 2021): betas ``[K]`` in ``(0, 0.999]``."""
+    """Diffuser's cosine schedule (Nichol & Dhariwal, 2021): betas ``[K]`` in ``(0, 0.999]``.
+
+    Examples:
+        >>> from torchrl_tdp.diffusion import cosine_beta_schedule
+        >>> cosine_beta_schedule(4)
+        tensor([0.1530, 0.4170, 0.7079, 0.9990])
+    """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     steps = num_steps + 1
@@ -29,6 +35,17 @@ class DiffusionSchedule(nn.Module):
 
     ``alphas_cumprod[0] == 1`` (clean) and ``alphas_cumprod[k] = prod_{j<=k} (1 - beta_j)``.
     Stored as buffers so the schedule moves with ``.to(device)`` and is saved with a model.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule
+        >>> schedule = DiffusionSchedule(20)
+        >>> schedule.alphas_cumprod.shape, float(schedule.alphas_cumprod[0])
+        (torch.Size([21]), 1.0)
+        >>> x0, noise = torch.zeros(2, 8, 3), torch.randn(2, 8, 3)
+        >>> levels = torch.arange(8).expand(2, 8)      # one noise level per position
+        >>> schedule.q_sample(x0, levels, noise).shape
+        torch.Size([2, 8, 3])
     """
 
     def __init__(self, num_steps: int, betas: torch.Tensor | None = None):

@@ -33,7 +33,14 @@ def make_base_env(env_id: str, env_kwargs: dict[str, Any] | None = None,
                   observation_keys: tuple[str, ...] = ("observation", "desired_goal")) -> TransformedEnv:
     """``GymEnv(env_id, **env_kwargs)`` with float32 data, dict observations concatenated (in
     ``observation_keys`` order, as the dataset loader does) into ``observation``, ``is_init``,
-    ``step_count`` and ``episode_reward``."""
+    ``step_count`` and ``episode_reward``.
+
+    Examples:
+        >>> from torchrl_tdp.envs import make_base_env
+        >>> env = make_base_env("Pendulum-v1")
+        >>> sorted(k for k in env.reset().keys() if k != "done" and k != "terminated" and k != "truncated")
+        ['episode_reward', 'is_init', 'observation', 'step_count']
+    """
     if env_id.startswith("PointMaze") or env_id.startswith("FrankaKitchen"):
         register_robotics()
     env = GymEnv(env_id, **(env_kwargs or {}))
@@ -58,6 +65,13 @@ def make_env(
 
     ``primer_from``: a planner whose primers (its state; ``previous_reward`` for TDP's value
     criterion) are appended to the env.
+
+    Examples:
+        >>> from torchrl_tdp.envs import close_env, make_env
+        >>> env = make_env("Pendulum-v1", num_envs=2)            # a SerialEnv: the planner sees one batch
+        >>> env.batch_size
+        torch.Size([2])
+        >>> close_env(env)
     """
     factory: Callable[[], EnvBase] = lambda: make_base_env(env_id, env_kwargs, observation_keys)  # noqa: E731
     env = factory() if num_envs == 1 else (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
@@ -71,7 +85,13 @@ def make_env(
 
 
 def env_from_spec(spec: dict[str, Any]) -> tuple[str, dict[str, Any]]:
-    """``(env_id, kwargs)`` from a Minari/gymnasium ``EnvSpec`` dict (as a dataset stores it)."""
+    """``(env_id, kwargs)`` from a Minari/gymnasium ``EnvSpec`` dict (as a dataset stores it).
+
+    Examples:
+        >>> from torchrl_tdp.envs import env_from_spec
+        >>> env_from_spec({"id": "Hopper-v5", "max_episode_steps": 1000, "kwargs": {}})
+        ('Hopper-v5', {'max_episode_steps': 1000})
+    """
     kwargs = dict(spec.get("kwargs") or {})
     if spec.get("max_episode_steps"):
         kwargs["max_episode_steps"] = spec["max_episode_steps"]
@@ -93,7 +113,15 @@ def close_env(env: EnvBase) -> None:
     (``SerialEnv`` too) sets it to up to the count at torchrl's import plus its workers, which
     oversubscribes cores that one-thread jobs share (a BC run slowed 58 -> 8 steps/s after the
     first learning-curve evaluation closed its 5-env ``SerialEnv``: libgomp spinning). A batched
-    env that never started (every evaluation round read back from disk) is closed already."""
+    env that never started (every evaluation round read back from disk) is closed already.
+
+    Examples:
+        >>> from torchrl_tdp.envs import close_env, make_env
+        >>> env = make_env("Pendulum-v1", num_envs=2)
+        >>> env.rollout(3).shape
+        torch.Size([2, 3])
+        >>> close_env(env)
+    """
     threads = torch.get_num_threads()
     env.close(raise_if_closed=False)
     torch.set_num_threads(threads)

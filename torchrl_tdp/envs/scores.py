@@ -14,7 +14,13 @@ D4RL_REF_SCORES = {
 
 
 def d4rl_ref_scores(name: str) -> tuple[float, float] | None:
-    """Reference (min, max) returns for a D4RL dataset name such as ``hopper-medium-v2``."""
+    """Reference (min, max) returns for a D4RL dataset name such as ``hopper-medium-v2``.
+
+    Examples:
+        >>> from torchrl_tdp.envs import d4rl_ref_scores
+        >>> d4rl_ref_scores("hopper-medium-v2")
+        (-20.272305, 3234.3)
+    """
     for prefix in sorted(D4RL_REF_SCORES, key=len, reverse=True):
         if name.startswith(prefix):
             return D4RL_REF_SCORES[prefix]
@@ -22,5 +28,11 @@ def d4rl_ref_scores(name: str) -> tuple[float, float] | None:
 
 
 def normalized_score(episode_return, ref_min: float, ref_max: float):
-    """``100 * (return - ref_min) / (ref_max - ref_min)`` (works on floats and arrays)."""
+    """``100 * (return - ref_min) / (ref_max - ref_min)`` (works on floats and arrays).
+
+    Examples:
+        >>> from torchrl_tdp.envs import normalized_score
+        >>> normalized_score(50.0, 0.0, 200.0)
+        25.0
+    """
     return 100 * (episode_return - ref_min) / (ref_max - ref_min)

@@ -16,6 +16,17 @@ class PreviousReward(TensorDictPrimer):
     makes the next decision. This transform puts it there (``0`` after a reset). It is a
     :class:`~torchrl.envs.TensorDictPrimer` of ``out_key``, so TorchRL's auto-wiring of policy
     transforms adds it only to envs that lack it.
+
+    Examples:
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl_tdp.envs import PreviousReward
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), PreviousReward())
+        >>> td = env.reset()
+        >>> float(td["previous_reward"])                          # 0 after a reset
+        0.0
+        >>> td = env.rand_step(td)
+        >>> bool(td["next", "previous_reward"] == td["next", "reward"])
+        True
     """
 
     def __init__(self, in_key: NestedKey = "reward", out_key: NestedKey = "previous_reward", shape: tuple[int, ...] = (1,)):

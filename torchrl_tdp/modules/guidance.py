@@ -20,6 +20,14 @@ class ClassifierFreeGuidance(nn.Module):
         condition: the condition every plan is sampled with, ``[C]`` (e.g. the target return,
             scaled as in training).
         weight: the guidance weight ``w`` (Decision Diffuser: 1.2).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import ClassifierFreeGuidance, TemporalUnet
+        >>> denoiser = TemporalUnet(3, 4, dim=8, dim_mults=(1, 2), condition_dim=1)
+        >>> guided = ClassifierFreeGuidance(denoiser, condition=torch.tensor([0.9]), weight=1.2)
+        >>> guided(torch.randn(2, 4, 3), torch.full((2, 4), 4)).shape
+        torch.Size([2, 4, 3])
     """
 
     def __init__(self, denoiser: nn.Module, condition: torch.Tensor, weight: float = 1.2):
@@ -30,6 +38,7 @@ class ClassifierFreeGuidance(nn.Module):
 
     @property
     def encoder(self) -> nn.Module:
+        """The wrapped denoiser's encoder (planners read its number of noise levels)."""
         return self.denoiser.encoder
 
     def forward(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:

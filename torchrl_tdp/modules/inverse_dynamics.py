@@ -6,7 +6,15 @@ from torch import nn
 
 
 class InverseDynamics(nn.Module):
-    """MLP ``(s_t [*B, obs_dim], s_next [*B, obs_dim]) -> a_t [*B, act_dim]`` (normalized units)."""
+    """MLP ``(s_t [*B, obs_dim], s_next [*B, obs_dim]) -> a_t [*B, act_dim]`` (normalized units).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import InverseDynamics
+        >>> inverse = InverseDynamics(obs_dim=4, act_dim=2, hidden_dim=16)
+        >>> inverse(torch.randn(5, 4), torch.randn(5, 4)).shape
+        torch.Size([5, 2])
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_dim: int = 256, num_layers: int = 2):
         super().__init__()

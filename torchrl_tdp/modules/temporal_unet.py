@@ -95,6 +95,15 @@ class TemporalEncoder(nn.Module):
     return) is embedded and added to every position's level embedding; where it is absent
     (``condition=None``, or ``condition_mask`` False) a learned null embedding takes its place,
     which is what classifier-free guidance trains and samples with.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import TemporalEncoder
+        >>> encoder = TemporalEncoder(3, dim=8, dim_mults=(1, 2), kernel_size=5, num_steps=4, level_conditioning="position")
+        >>> x = torch.randn(2, 3, 8)                   # channels first: [B, D, T]
+        >>> skips, bottom, embeddings = encoder(x, torch.zeros(2, 8, dtype=torch.long))
+        >>> [s.shape for s in skips], bottom.shape
+        ([torch.Size([2, 8, 8]), torch.Size([2, 16, 4])], torch.Size([2, 16, 4]))
     """
 
     def __init__(
@@ -175,6 +184,14 @@ class TemporalUnet(nn.Module):
 
     Diffuser's TemporalUnet (1D residual conv blocks, GroupNorm, Mish, kernel 5, skips) with the
     diffusion-step embedding given per position, so every plan position can be at its own level.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import TemporalUnet
+        >>> denoiser = TemporalUnet(transition_dim=6, num_steps=20, dim=8, dim_mults=(1, 2))
+        >>> x, levels = torch.randn(3, 8, 6), torch.randint(0, 21, (3, 8))   # a level per position
+        >>> denoiser(x, levels).shape
+        torch.Size([3, 8, 6])
     """
 
     def __init__(
@@ -207,6 +224,7 @@ class TemporalUnet(nn.Module):
 
     @property
     def level_conditioning(self) -> str:
+        """How noise levels enter the network: ``position`` (a level per position) or ``scalar`` (one per plan)."""
         return self.encoder.level_embedding.conditioning
 
     def forward(
@@ -234,6 +252,13 @@ class ValueNetwork(nn.Module):
 
     Diffuser's ValueFunction flattens the bottom features, which ties it to one horizon; here
     they are averaged over the valid (unpadded) positions so any length ``T`` is accepted.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.modules import ValueNetwork
+        >>> value = ValueNetwork(transition_dim=6, num_steps=20, dim=8, dim_mults=(1, 2))
+        >>> value(torch.randn(3, 8, 6), torch.randint(0, 21, (3, 8))).shape
+        torch.Size([3, 1])
     """
 
     def __init__(
@@ -256,6 +281,7 @@ class ValueNetwork(nn.Module):
 
     @property
     def level_conditioning(self) -> str:
+        """How noise levels enter the network: ``position`` (a level per position) or ``scalar`` (one per plan)."""
         return self.encoder.level_embedding.conditioning
 
     def forward(self, x: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:

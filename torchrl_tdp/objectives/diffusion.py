@@ -225,6 +225,7 @@ class TemporalDiffusionLoss(_PlanLoss):
 
     @property
     def in_keys(self):
+        """The tensordict keys a call reads: observation, mask, action (unless states only) and condition (if conditioned)."""
         keys = self.tensor_keys
         return ([keys.observation, keys.mask] + ([] if self.states_only else [keys.action])
                 + ([keys.condition] if self.condition_dim else []))
@@ -277,6 +278,17 @@ class ValueGuideLoss(_PlanLoss):
     finished-plan layouts (start level 0) on which planners rank candidates and TDP's value
     criterion compares plans. Returns ``loss_value`` plus ``value_mean``, ``target_mean`` and
     ``value_correlation``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.modules import ValueNetwork
+        >>> loss = ValueGuideLoss(ValueNetwork(3, 8, dim=8, dim_mults=(1, 2)), 8, obs_dim=2, action_dim=1)
+        >>> batch = TensorDict({"observation": torch.randn(4, 8, 2), "action": torch.randn(4, 8, 1),
+        ...                     "value_target": torch.randn(4, 8, 1)}, [4, 8])
+        >>> out = loss(batch)
+        >>> out["loss_value"].shape, sorted(k for k in out.keys() if k != "loss_value")
+        (torch.Size([]), ['target_mean', 'value_correlation', 'value_mean'])
     """
 
     noisy_only = False
@@ -313,6 +325,7 @@ class ValueGuideLoss(_PlanLoss):
 
     @property
     def in_keys(self):
+        """The tensordict keys a call reads: observation, value_target and action (unless states only)."""
         keys = self.tensor_keys
         return [keys.observation, keys.value_target] + ([] if self.states_only else [keys.action])
 

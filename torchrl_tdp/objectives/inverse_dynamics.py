@@ -58,6 +58,7 @@ class InverseDynamicsLoss(LossModule):
 
     @property
     def in_keys(self):
+        """The tensordict keys a call reads: observation, action and mask."""
         keys = self.tensor_keys
         return [keys.observation, keys.action, keys.mask]
 

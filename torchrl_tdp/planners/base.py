@@ -61,6 +61,11 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     decision from a generator seeded with ``deterministic_seed``, so a given observation and
     state always give the same action. Fixed noise rather than zero noise keeps the ``M``
     candidates distinct and every plan a sample the model was trained to denoise.
+
+    Examples:
+        >>> from torchrl_tdp.planners import DiffusionPlannerBase, DiffuserPlanner, TemporalDiffusionPlanner
+        >>> issubclass(TemporalDiffusionPlanner, DiffusionPlannerBase), issubclass(DiffuserPlanner, DiffusionPlannerBase)
+        (True, True)
     """
 
     diagnostic_keys: tuple[str, ...] = DIAGNOSTIC_KEYS
@@ -143,22 +148,27 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     # -- sizes ----------------------------------------------------------------------------
     @property
     def states_only(self) -> bool:
+        """Whether plans hold states only (actions from the inverse-dynamics model)."""
         return self.inverse_dynamics is not None
 
     @property
     def obs_dim(self) -> int:
+        """The observation size, from the observation normalizer."""
         return self.obs_normalizer.dim
 
     @property
     def action_dim(self) -> int:
+        """The action size, from the action normalizer."""
         return self.action_normalizer.dim
 
     @property
     def transition_dim(self) -> int:
+        """``D``, a plan position's size: ``obs_dim`` (states only) or ``obs_dim + action_dim``."""
         return self.obs_dim + (0 if self.states_only else self.action_dim)
 
     @property
     def num_steps(self) -> int:
+        """``K``, the diffusion schedule's number of noise levels."""
         return self.schedule.num_steps
 
     def _extra_in_keys(self) -> list[NestedKey]:
@@ -202,6 +212,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
 
     @property
     def device(self) -> torch.device:
+        """The device of the planner's networks, where it plans."""
         return self.schedule.alphas_cumprod.device
 
     def _read_state(self, tensordict: TensorDictBase, n: int) -> dict[str, torch.Tensor] | None:

@@ -29,6 +29,23 @@ class DecisionDiffuserPlanner(DiffuserPlanner):
         guidance_weight: ``w`` of classifier-free guidance (1.2 in Decision Diffuser).
         num_candidates: plans sampled per decision (Decision Diffuser samples one; with more,
             the first is kept, as there is no value to rank them by).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import Normalizer
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule
+        >>> from torchrl_tdp.modules import InverseDynamics, TemporalUnet
+        >>> obs_dim, act_dim, H = 3, 2, 8
+        >>> unit = lambda d: Normalizer(torch.zeros(d), torch.ones(d))
+        >>> planner = DecisionDiffuserPlanner(
+        ...     TemporalUnet(obs_dim, H, dim=8, dim_mults=(1, 2), condition_dim=1),   # states only, return-conditioned
+        ...     DiffusionSchedule(H), unit(obs_dim), unit(act_dim),
+        ...     inverse_dynamics=InverseDynamics(obs_dim, act_dim, hidden_dim=16), target_return=0.9, horizon=H)
+        >>> td = TensorDict({"observation": torch.randn(2, obs_dim), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> out = planner(td)
+        >>> out["action"].shape, out["planner", "denoise_steps"].view(-1).tolist()
+        (torch.Size([2, 2]), [8, 8])
     """
 
     def __init__(

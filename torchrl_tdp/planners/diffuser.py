@@ -28,6 +28,26 @@ class DiffuserPlanner(DiffusionPlannerBase):
       the steps a plan covers (``H``, or ``H - 1`` with inverse dynamics).
 
     Writes the same ``("planner", ...)`` diagnostics as :class:`TemporalDiffusionPlanner`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import Normalizer
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule
+        >>> from torchrl_tdp.modules import TemporalUnet, ValueNetwork
+        >>> obs_dim, act_dim, H = 3, 2, 8
+        >>> unit = lambda d: Normalizer(torch.zeros(d), torch.ones(d))
+        >>> denoiser = TemporalUnet(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2))
+        >>> value = ValueNetwork(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2))
+        >>> td = TensorDict({"observation": torch.randn(2, obs_dim), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> diffuser = DiffuserPlanner(denoiser, value, DiffusionSchedule(H), unit(obs_dim), unit(act_dim),
+        ...                            horizon=H, num_candidates=4)
+        >>> diffuser(td.clone())["planner", "denoise_steps"].view(-1).tolist()   # K guided calls a decision
+        [8, 8]
+        >>> ddim = DiffuserPlanner(denoiser, value, DiffusionSchedule(H), unit(obs_dim), unit(act_dim),
+        ...                        horizon=H, num_candidates=4, sampler="ddim", stride=4)
+        >>> ddim(td.clone())["planner", "denoise_steps"].view(-1).tolist()       # ceil(K / stride) calls
+        [2, 2]
     """
 
     def __init__(self, *args, stride: int = 1, replan_interval: int = 1, warm_start_level: int | None = None, **kwargs):

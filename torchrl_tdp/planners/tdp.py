@@ -44,6 +44,30 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
     ``("planner", "criterion")``, the replanning criterion's value (NaN where none was computed),
     to calibrate ``threshold`` on rollouts.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import Normalizer
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule
+        >>> from torchrl_tdp.modules import TemporalUnet, ValueNetwork
+        >>> obs_dim, act_dim, H = 3, 2, 8
+        >>> unit = lambda d: Normalizer(torch.zeros(d), torch.ones(d))   # the dataset's normalizers
+        >>> planner = TemporalDiffusionPlanner(
+        ...     TemporalUnet(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2)),
+        ...     ValueNetwork(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2)),
+        ...     DiffusionSchedule(H), unit(obs_dim), unit(act_dim),
+        ...     horizon=H, num_candidates=4, top_m=2, replan="value", threshold=float("inf"))
+        >>> td = TensorDict({"observation": torch.randn(2, obs_dim), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> out = planner(td)                               # two envs start: a triangular plan each, K calls
+        >>> out["action"].shape, out["planner", "denoise_steps"].view(-1).tolist()
+        (torch.Size([2, 2]), [8, 8])
+        >>> out["next", "planner", "plans"].shape            # carried: [envs, top_m, H, obs + act]
+        torch.Size([2, 2, 8, 5])
+        >>> step = out["next"].clone().update({"observation": torch.randn(2, obs_dim),
+        ...     "is_init": torch.zeros(2, 1, dtype=torch.bool), "previous_reward": torch.zeros(2, 1)})
+        >>> planner(step)["planner", "denoise_steps"].view(-1).tolist()   # refinements: kappa calls
+        [1, 1]
     """
 
     diagnostic_keys = (*DIAGNOSTIC_KEYS, "criterion")
@@ -109,10 +133,12 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
 
     @property
     def triangular_calls(self) -> int:
+        """Denoiser calls of a fresh (triangular) plan: ``K``."""
         return sum(len(stage.steps) for stage in self.triangular)
 
     @property
     def refinement_calls(self) -> int:
+        """Denoiser calls of a refinement: ``kappa + refine_depth``."""
         return len(self.refinement.steps)
 
     def _state_criterion(self, obs: torch.Tensor, best_plan: torch.Tensor) -> torch.Tensor:

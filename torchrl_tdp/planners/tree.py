@@ -42,7 +42,19 @@ def tree_steps(plans: torch.Tensor, obs_dim: int, states_only: bool) -> torch.Te
 
 class TrajectoryTree:
     """One env's aggregation tree on fixed-capacity arrays (node 0 is the root; parent -1 marks
-    the root and free nodes). Operates in place on the given tensors."""
+    the root and free nodes). Operates in place on the given tensors.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.planners import TrajectoryTree
+        >>> tree = TrajectoryTree.empty(capacity=8, dim=2)
+        >>> plans = torch.tensor([[[1.0, 0.0], [1.0, 1.0]], [[1.0, 0.001], [0.0, 1.0]]])   # 2 plans of 2 steps
+        >>> tree.integrate(plans, tree_lambda=0.99, merge_distance=0.005)
+        >>> tree.size, tree.children(0).tolist()             # the first steps merged, the second ones branch
+        (4, [1])
+        >>> tree.children(tree.heaviest_child()).tolist()
+        [2, 3]
+    """
 
     def __init__(self, sums: torch.Tensor, weights: torch.Tensor, parent: torch.Tensor):
         self.sums, self.weights, self.parent = sums, weights, parent
@@ -50,6 +62,7 @@ class TrajectoryTree:
 
     @classmethod
     def empty(cls, capacity: int, dim: int) -> "TrajectoryTree":
+        """A tree of ``capacity`` nodes of size ``dim`` holding a lone root."""
         tree = cls(torch.zeros(capacity, dim), torch.zeros(capacity), torch.full((capacity,), -1, dtype=torch.long))
         tree.reset()
         return tree
@@ -67,9 +80,11 @@ class TrajectoryTree:
         return 1 + int((self.parent >= 0).sum())
 
     def means(self, nodes: torch.Tensor) -> torch.Tensor:
+        """The weighted mean state of each of ``nodes [N]``, ``[N, dim]``."""
         return self.sums[nodes] / self.weights[nodes].clamp(min=1e-12).unsqueeze(-1)
 
     def children(self, node: int) -> torch.Tensor:
+        """The indices of ``node``'s children, ``[C]``."""
         return (self.parent == node).nonzero().squeeze(-1)
 
     def integrate(self, steps: torch.Tensor, tree_lambda: float, merge_distance: float) -> None:
@@ -98,6 +113,7 @@ class TrajectoryTree:
                 node = slot
 
     def heaviest_child(self, node: int = 0) -> int | None:
+        """The child of ``node`` with the largest weight (``None`` for a leaf)."""
         kids = self.children(node)
         return None if kids.numel() == 0 else int(kids[self.weights[kids].argmax()])
 
@@ -137,6 +153,24 @@ class TreeWarmStartPlanner(DiffuserPlanner):
     from scratch (``K`` calls). ``tree_lambda`` (0.99) and ``merge_distance`` (0.005, their
     ``1 - alpha``) are Feng et al.'s locomotion settings; ``tree_capacity`` defaults to
     ``M * H`` nodes per env.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tdp.data import Normalizer
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule
+        >>> from torchrl_tdp.modules import TemporalUnet, ValueNetwork
+        >>> obs_dim, act_dim, H = 3, 2, 8
+        >>> unit = lambda d: Normalizer(torch.zeros(d), torch.ones(d))
+        >>> planner = TreeWarmStartPlanner(
+        ...     TemporalUnet(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2)),
+        ...     ValueNetwork(obs_dim + act_dim, H, dim=8, dim_mults=(1, 2)),
+        ...     DiffusionSchedule(H), unit(obs_dim), unit(act_dim), horizon=H, num_candidates=4, warm_start_level=2)
+        >>> td = TensorDict({"observation": torch.randn(2, obs_dim), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> out = planner(td)                                 # an episode's first decision: K calls
+        >>> step = out["next"].clone().update({"observation": torch.randn(2, obs_dim), "is_init": torch.zeros(2, 1, dtype=torch.bool)})
+        >>> planner(step)["planner", "denoise_steps"].view(-1).tolist()   # then warm starts from the tree
+        [2, 2]
     """
 
     def __init__(self, *args, warm_start_level: int = 5, tree_lambda: float = 0.99, merge_distance: float = 0.005,
@@ -156,6 +190,7 @@ class TreeWarmStartPlanner(DiffuserPlanner):
 
     @property
     def tree_capacity(self) -> int:
+        """Nodes per env's tree: ``tree_capacity``, else ``num_candidates * horizon``."""
         return self._tree_capacity or self.num_candidates * self.horizon
 
     @property

@@ -2,8 +2,12 @@
 import os
 from pathlib import Path
 
+import torch
+
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MINARI_DATASETS_PATH", str(ROOT / "build" / "docs-minari"))
+# the tutorials' networks are tiny: one thread is as fast, and does not spin against other jobs
+torch.set_num_threads(1)
 
 project = "torchrl_tdp"
 author = "the torchrl_tdp developers"

@@ -1,7 +1,8 @@
 """TorchRL environments for evaluating planners on what a dataset was collected in."""
 from __future__ import annotations
 
-from typing import Any, Callable
+import functools
+from typing import Any
 
 import torch
 from torchrl.data import TensorSpec
@@ -58,13 +59,15 @@ def make_env(
     *,
     num_envs: int = 1,
     parallel: bool = False,
+    mp_start_method: str | None = None,
     primer_from: Any | None = None,
     observation_keys: tuple[str, ...] = ("observation", "desired_goal"),
 ) -> EnvBase:
     """One env, or ``num_envs`` in a ``SerialEnv``/``ParallelEnv`` (one batch planned together).
 
     ``primer_from``: a planner whose primers (its state; ``previous_reward`` for TDP's value
-    criterion) are appended to the env.
+    criterion) are appended to the env. ``parallel``: a ``ParallelEnv`` (one process per env),
+    its workers started by ``mp_start_method`` (``None``: torchrl's default, ``"fork"``, ``"spawn"``).
 
     Examples:
         >>> from torchrl_tdp.envs import close_env, make_env
@@ -73,8 +76,13 @@ def make_env(
         torch.Size([2])
         >>> close_env(env)
     """
-    factory: Callable[[], EnvBase] = lambda: make_base_env(env_id, env_kwargs, observation_keys)  # noqa: E731
-    env = factory() if num_envs == 1 else (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
+    factory = functools.partial(make_base_env, env_id, env_kwargs, observation_keys)  # picklable, for ParallelEnv
+    if num_envs == 1:
+        env = factory()
+    elif parallel:
+        env = ParallelEnv(num_envs, factory, mp_start_method=mp_start_method)
+    else:
+        env = SerialEnv(num_envs, factory)
     if primer_from is None:
         return env
     primers = primer_from.make_tensordict_primer()

@@ -32,6 +32,7 @@ from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
 
+from torchrl_tdp.checkpoint import Checkpoint  # noqa: E402
 from torchrl_tdp.data import SegmentDataset, load_offline_data  # noqa: E402
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, value_and_grad  # noqa: E402
 from torchrl_tdp.loading import load_planner, load_trained  # noqa: E402
@@ -41,19 +42,19 @@ def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
     return float(1 - (pred - target).var() / target.var())
 
 
-def segments(bundle: dict, obs_norm, act_norm, spec: str, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def segments(trained: Checkpoint, obs_norm, act_norm, spec: str, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Clean plans ``x0 [n, H, D]`` (the checkpoint's normalization) and their targets ``[n]``."""
-    cfg = bundle["config"]
+    cfg = trained.config
     data = load_offline_data(spec)
     ds = SegmentDataset(
-        data, horizon=bundle["model_config"]["horizon"], batch_size=n, normalizer=cfg["dataset"]["normalizer"],
+        data, horizon=trained.model_config["horizon"], batch_size=n, normalizer=cfg["dataset"]["normalizer"],
         discount=cfg["dataset"]["discount"], termination_penalty=cfg["dataset"]["termination_penalty"],
         reward_scale=cfg["dataset"]["reward_scale"], value_horizon=cfg["dataset"].get("value_horizon"), generator=torch.Generator().manual_seed(seed),
     )
     batch = ds.sample()
     obs = obs_norm.normalize(ds.obs_normalizer.unnormalize(batch["observation"]))
     parts = [obs]
-    if not bundle["model_config"]["states_only"]:
+    if not trained.model_config["states_only"]:
         parts.append(act_norm.normalize(ds.action_normalizer.unnormalize(batch["action"])))
     return torch.cat(parts, -1), batch["value_target"][:, 0, 0]
 
@@ -97,10 +98,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "guidance.json")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    bundle, models, obs_norm, act_norm = load_trained(args.checkpoint)
-    cfg, model_cfg = bundle["config"], bundle["model_config"]
+    trained, models, obs_norm, act_norm = load_trained(args.checkpoint)
+    cfg, model_cfg = trained.config, trained.model_config
     spec = args.dataset or cfg["dataset"]["spec"]
-    x0, y = segments(bundle, obs_norm, act_norm, spec, args.segments, args.seed)
+    x0, y = segments(trained, obs_norm, act_norm, spec, args.segments, args.seed)
     value, schedule = models["value"], DiffusionSchedule(model_cfg["num_steps"])
     obs_dim = obs_norm.dim
     guide = GuideConfig(**cfg["guide"])

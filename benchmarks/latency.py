@@ -105,9 +105,9 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     device = resolve_device(args.device)
-    bundle, models, obs_norm, act_norm = load_trained(args.checkpoint)
-    cfg = bundle["config"]
-    model_cfg = bundle["model_config"]
+    trained, models, obs_norm, act_norm = load_trained(args.checkpoint)
+    cfg = trained.config
+    model_cfg = trained.model_config
     m = args.candidates or cfg["profile"]["num_candidates"]
     guide = cfg["guide"]
     threshold = cfg["planners"]["tdp"]["threshold"] if args.threshold is None else args.threshold
@@ -165,8 +165,8 @@ def main(argv=None) -> dict:
     results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
 
     # TDP's average decision including replans, from real rollouts of the evaluation env
-    env = make_eval_env(bundle, num_envs=n, primer_from=tdp)
-    max_steps = bundle["eval_env_spec"].get("max_episode_steps") or 1000
+    env = make_eval_env(trained, num_envs=n, primer_from=tdp)
+    max_steps = trained.trained_on.eval_env_spec.get("max_episode_steps") or 1000
     rollout = evaluate_planner(env, tdp, args.rollout_episodes, max_steps)
     close_env(env)
     replan_interval = rollout["replan_interval"]

@@ -515,8 +515,8 @@ def test_dataset_loss_scores_each_checkpoints_weights_on_paired_batches(maze_dat
     assert table.count("\n") == 5 and "| no |" in table
     data = load_offline_data(specs[0])
     bundle, models, obs_norm, act_norm = load_trained(late)
-    losses = {"diffusion": train_recipe.make_losses(OmegaConf.create(bundle["config"]), models, bundle["obs_dim"],
-                                                       bundle["action_dim"])["diffusion"]}
+    losses = {"diffusion": train_recipe.make_losses(OmegaConf.create(bundle.config), models, bundle.obs_dim,
+                                                       bundle.action_dim)["diffusion"]}
     state = torch.get_rng_state()
     dataset_losses(losses, SegmentDataset(data, horizon=8, batch_size=8, normalizers=(obs_norm, act_norm)), 2)
     assert torch.equal(torch.get_rng_state(), state)  # the caller's random stream is left as it was

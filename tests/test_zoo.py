@@ -1,8 +1,33 @@
 """The committed model zoo agrees with its manifest, and every model loads as a planner."""
+import json
+from pathlib import Path
+
 import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Unbounded
+from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_tdp.checkpoint import load_checkpoint
+from torchrl_tdp.loading import load_planner
 from torchrl_tdp.zoo import ZOO, check_zoo, read_manifest
+
+RECORDED = Path(__file__).with_name("zoo_decisions.json")  # python tests/test_zoo.py rewrites it
+
+
+def zoo_decision(name: str) -> list[float]:
+    """Zoo model ``name``'s first action (a fresh plan, deterministic noise, not clipped: no env is
+    built) on the mean observation of its data (the observation normalizer's ``loc``). One
+    candidate: with more, a near tie of their values could flip the choice with the last bits of
+    the arithmetic (thread count, CPU model)."""
+    entry = read_manifest(ZOO)["models"][name]
+    kind = {"cpu_dd": ("dd", {})}.get(entry["profile"], ("tdp", {"num_candidates": 1, "top_m": 1}))
+    unclipped = Unbounded(shape=(load_checkpoint(ZOO / entry["file"])["action_dim"],))
+    planner = load_planner(ZOO / entry["file"], kind[0], action_spec=unclipped, **kind[1])
+    obs = planner.obs_normalizer.loc.float().unsqueeze(0)
+    td = TensorDict({"observation": obs, "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1])
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        return planner(td)["action"][0].tolist()
 
 
 def test_the_committed_zoo_matches_its_manifest():
@@ -61,3 +86,15 @@ def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():
     td["observation"] = torch.full((4, 11), 1e30)
     with pytest.raises(ValueError, match="non-finite actions"):
         planner(td)
+
+
+@pytest.mark.parametrize("name", sorted(read_manifest(ZOO)["models"]))
+def test_each_zoo_model_decides_as_recorded(name):
+    """The checkpoint migration and the planners leave every zoo model's decision as it was."""
+    torch.testing.assert_close(torch.tensor(zoo_decision(name)), torch.tensor(json.loads(RECORDED.read_text())[name]),
+                               atol=1e-3, rtol=0)
+
+
+if __name__ == "__main__":
+    RECORDED.write_text(json.dumps({name: zoo_decision(name) for name in sorted(read_manifest(ZOO)["models"])},
+                                   indent=1) + "\n")

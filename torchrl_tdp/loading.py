@@ -11,33 +11,35 @@ from typing import Any
 from torch import nn
 from torchrl.data import TensorSpec
 
-from torchrl_tdp.checkpoint import load_checkpoint
+from torchrl_tdp.checkpoint import Checkpoint
 from torchrl_tdp.data.normalizers import Normalizer
-from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.envs import env_action_spec
 from torchrl_tdp.factory import make_models, make_planner
 from torchrl_tdp.planners import DiffusionPlannerBase
 
 
-def normalizers_from_bundle(bundle: dict) -> tuple[Normalizer, Normalizer]:
+def normalizers_from_bundle(checkpoint: Checkpoint) -> tuple[Normalizer, Normalizer]:
     """The observation and action normalizers a checkpoint was trained with."""
-    norms = bundle["normalizers"]
+    norms = checkpoint.normalizers
     return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
 
 
-def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.ModuleDict, Normalizer, Normalizer]:
-    """A checkpoint's bundle, its (EMA) models in eval mode and normalizers.
+def load_trained(path: str | Path, use_ema: bool = True) -> tuple[Checkpoint, nn.ModuleDict, Normalizer, Normalizer]:
+    """A planner checkpoint, its (EMA) models in eval mode and its normalizers.
 
     Examples:
         >>> import torchrl_tdp
         >>> from torchrl_tdp.zoo import zoo_checkpoint
-        >>> bundle, models, obs_norm, act_norm = torchrl_tdp.load_trained(zoo_checkpoint("hopper_medium-cpu-s0"))
-        >>> sorted(models.keys()), bundle["step"], obs_norm.dim, act_norm.dim
-        (['denoiser', 'value'], 40000, 11, 3)
+        >>> ckpt, models, obs_norm, act_norm = torchrl_tdp.load_trained(zoo_checkpoint("hopper_medium-cpu-s0"))
+        >>> sorted(models.keys()), ckpt.step, ckpt.trained_on.dataset_id, obs_norm.dim, act_norm.dim
+        (['denoiser', 'value'], 40000, 'minari:tdp/hopper/medium-v0', 11, 3)
     """
-    bundle = load_checkpoint(path)
-    models = make_models(bundle["model_config"], bundle["obs_dim"], bundle["action_dim"])
-    weights = bundle["ema"] if use_ema and bundle.get("ema") is not None else bundle["models"]
+    checkpoint = Checkpoint.load(path)
+    if checkpoint.model_config is None:
+        raise ValueError(f"checkpoint {path} holds no planner model (no model_config): a baseline's? "
+                         "load it with torchrl_tdp.checkpoint.Checkpoint.load")
+    models = make_models(checkpoint.model_config, checkpoint.obs_dim, checkpoint.action_dim)
+    weights = checkpoint.weights(use_ema)
     bad = [k for k, v in weights.items() if v.is_floating_point() and not bool(v.isfinite().all())]
     if bad:
         raise ValueError(f"checkpoint {path} has non-finite weights ({bad[:3]}{'...' if len(bad) > 3 else ''}): "
@@ -47,7 +49,7 @@ def load_trained(path: str | Path, use_ema: bool = True) -> tuple[dict, nn.Modul
     except RuntimeError as err:
         raise ValueError(f"checkpoint {path} does not match its own model config: {err}") from err
     models.eval()
-    return (bundle, models, *normalizers_from_bundle(bundle))
+    return (checkpoint, models, *normalizers_from_bundle(checkpoint))
 
 
 def load_planner(
@@ -75,17 +77,13 @@ def load_planner(
         >>> type(planner).__name__, planner.num_candidates, planner.dataset_id
         ('DiffuserPlanner', 8, 'minari:tdp/hopper/medium-v0')
     """
-    bundle, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
-    if action_spec is None and bundle.get("eval_env_spec"):
-        action_spec = env_action_spec(bundle["eval_env_spec"])
-    planners = bundle["config"]["planners"]
+    trained, models, obs_norm, act_norm = load_trained(checkpoint, use_ema)
+    if action_spec is None and trained.trained_on.eval_env_spec:
+        action_spec = env_action_spec(trained.trained_on.eval_env_spec)
+    planners = trained.config["planners"]
     if planner not in planners:
         raise KeyError(f"checkpoint {checkpoint} configures no planner {planner!r}: it has {sorted(planners)}")
-    reward_scale = overrides.pop("reward_scale", bundle["config"]["dataset"]["reward_scale"])
-    actor = make_planner(planners[planner], models, bundle["model_config"], obs_norm, act_norm, action_spec,
-                         loss_cfg=bundle["config"]["loss"], reward_scale=reward_scale, **overrides)
-    actor.eval_env_spec = bundle.get("eval_env_spec")
-    actor.observation_keys = tuple(bundle.get("observation_keys") or DEFAULT_OBSERVATION_KEYS)
-    actor.dataset_id = bundle.get("dataset_id")
-    actor.ref_scores = tuple(bundle["ref_scores"]) if bundle.get("ref_scores") else None
-    return actor
+    reward_scale = overrides.pop("reward_scale", trained.config["dataset"]["reward_scale"])
+    return make_planner(planners[planner], models, trained.model_config, obs_norm, act_norm, action_spec,
+                        loss_cfg=trained.config["loss"], reward_scale=reward_scale, trained_on=trained.trained_on,
+                        **overrides)

@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from torchrl_tdp.checkpoint import content_digest, load_checkpoint, save_checkpoint
+from torchrl_tdp.checkpoint import Checkpoint, content_digest, load_checkpoint, save_checkpoint
 from torchrl_tdp.files import write_json_atomic
 
 ZOO = Path(__file__).resolve().parents[1] / "zoo"
@@ -89,7 +89,8 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
     zoo_dir = Path(zoo_dir)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     bundle = load_checkpoint(checkpoint)
-    slim = slim_bundle(bundle)
+    trained = Checkpoint.from_bundle(bundle)
+    slim = slim_bundle(bundle)  # on the bundle as written: unchanged weights keep their content digest
     content = content_digest(slim)
     manifest = read_manifest(zoo_dir)
     path = zoo_dir / f"{name}.pt"
@@ -98,10 +99,10 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
         save_checkpoint(path, slim)  # new or changed weights; unchanged ones keep their file (and its git history)
     entry = {
         "file": path.name, "bytes": path.stat().st_size, "sha256": file_sha256(path), "content_sha256": content,
-        "steps": bundle["step"],
-        "seed": bundle["config"].get("seed"), "profile": bundle["config"]["profile"]["name"],
-        "task": bundle["config"]["task"]["name"], "dataset_id": bundle.get("dataset_id"),
-        "dataset_fingerprint": bundle.get("dataset_fingerprint"), **info,
+        "steps": trained.step,
+        "seed": trained.config.get("seed"), "profile": trained.config["profile"]["name"],
+        "task": trained.config["task"]["name"], "dataset_id": trained.trained_on.dataset_id,
+        "dataset_fingerprint": trained.trained_on.dataset_fingerprint, **info,
     }
     manifest["models"][name] = entry
     _write_manifest(zoo_dir, manifest)

@@ -49,7 +49,7 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.checkpoint import check_dataset, check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.checkpoint import Checkpoint, TrainedOn, check_sizes  # noqa: E402
 from torchrl_tdp.data.generate import load_or_generate  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import average_checkpoints, evaluate_planner  # noqa: E402
@@ -86,8 +86,8 @@ def _train(cfg: DictConfig) -> dict:
           f"reward {rew_scale:.4g} r + {rew_bias:.4g}")
     probe = make_eval_env(data, 1, obs_loc, obs_scale)
     action_spec = probe.action_spec_unbatched
-    check_dimensions({"obs_dim": data.obs_dim, "action_dim": data.action_dim},
-                     probe.observation_spec["observation"].shape[-1], action_spec.shape[-1], "the evaluation env")
+    check_sizes((data.obs_dim, data.action_dim), (probe.observation_spec["observation"].shape[-1], action_spec.shape[-1]),
+                "the evaluation env")
     close_env(probe)
     models = make_models(cfg, data.obs_dim, action_spec).to(device)
     loss, target_update = make_loss(cfg, models, action_spec)
@@ -96,18 +96,20 @@ def _train(cfg: DictConfig) -> dict:
     schedule = make_actor_schedule(cfg, optimizers["actor"])
     step, logger_state = 0, None
     if cfg.train.resume and ckpt_path.exists():
-        bundle = load_checkpoint(ckpt_path)
-        if bundle.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
-            raise ValueError(f"checkpoint {ckpt_path} was trained with algo {bundle.get('algo')}, not "
+        saved = Checkpoint.load(ckpt_path)
+        state = saved.training
+        if state.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
+            raise ValueError(f"checkpoint {ckpt_path} was trained with algo {state.get('algo')}, not "
                              f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
-        check_dataset(bundle, ckpt_path, data.dataset_id, fingerprint, cfg.train.allow_other_dataset)
-        loss.load_state_dict(bundle["models"])
-        for name, state in bundle["optimizers"].items():
-            optimizers[name].load_state_dict(state)
+        saved.check_dataset(ckpt_path, data.dataset_id, fingerprint, cfg.train.allow_other_dataset)
+        saved.require_training_state(ckpt_path, ("optimizers", "rng_state"))
+        loss.load_state_dict(saved.models)
+        for name, opt_state in state["optimizers"].items():
+            optimizers[name].load_state_dict(opt_state)
         if schedule is not None:
-            schedule.load_state_dict(bundle["schedule"])
-        torch.set_rng_state(bundle["rng_state"])
-        step, logger_state = bundle["step"], bundle.get("logger")
+            schedule.load_state_dict(state["schedule"])
+        torch.set_rng_state(state["rng_state"])
+        step, logger_state = saved.step, state.get("logger")
         missing = [s for s in actor_steps if s <= step and not actor_path(actors_dir, s).exists()]
         if missing:
             raise ValueError(f"checkpoint {ckpt_path} is at step {step} but {actors_dir} lacks the actors of steps "
@@ -119,24 +121,21 @@ def _train(cfg: DictConfig) -> dict:
     if logger is not None and step == 0:
         logger.log_hparams(cfg)
 
-    run_fields = {  # what every bundle of this run (checkpoint, kept actor) says of the run
+    run_fields = {  # what every checkpoint of this run (the training's, each kept actor) says of the run
         "config": OmegaConf.to_container(cfg, resolve=True), "obs_dim": data.obs_dim, "action_dim": data.action_dim,
         "normalizers": {"observation": {"loc": obs_loc, "scale": obs_scale}, "reward_scale": rew_scale,
                         "reward_bias": rew_bias},
+        "trained_on": TrainedOn.of(data, fingerprint),
     }
 
     def checkpoint(at_step: int) -> None:
-        save_checkpoint(ckpt_path, {
-            "step": at_step, **run_fields, "algo": OmegaConf.to_container(cfg.algo, resolve=True),
-            "models": loss.state_dict(),
+        Checkpoint(step=at_step, **run_fields, models=loss.state_dict(), training={
+            "algo": OmegaConf.to_container(cfg.algo, resolve=True),
             "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
             "schedule": schedule.state_dict() if schedule is not None else None,
             "rng_state": torch.get_rng_state(),
-            "dataset_id": data.dataset_id, "dataset_fingerprint": fingerprint,
-            "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
-            "eval_env_spec": data.eval_env_spec,
             "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
-        })
+        }).save(ckpt_path)
 
     bar = tqdm(total=cfg.train.steps, initial=step, desc=f"train {cfg.algo.name}", unit="step")
     window_start, window_steps = time.perf_counter(), 0
@@ -169,8 +168,8 @@ def _train(cfg: DictConfig) -> dict:
                 for key, value in metrics.items():
                     logger.log_scalar(f"train/{key}", value, step=step)
         if step in actor_steps:  # before the checkpoint: a run resumed past this step finds its actor
-            save_checkpoint(actor_path(actors_dir, step),
-                            {"step": step, **run_fields, "models": {"actor": loss.actor_network.state_dict()}})
+            Checkpoint(step=step, **run_fields, models={"actor": loss.actor_network.state_dict()}).save(
+                actor_path(actors_dir, step))
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
             checkpoint(step)
         if cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < cfg.train.steps:
@@ -188,7 +187,7 @@ def _train(cfg: DictConfig) -> dict:
     bar.close()
     per_step = {}
     for at in actor_steps:  # the final step last: the actor ends as trained
-        loss.actor_network.load_state_dict(load_checkpoint(actor_path(actors_dir, at))["models"]["actor"])
+        loss.actor_network.load_state_dict(Checkpoint.load(actor_path(actors_dir, at)).models["actor"])
         per_step[at] = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
     max_steps = per_step[step].pop("max_steps")
     result = average_checkpoints(per_step, (data.ref_min_score, data.ref_max_score)

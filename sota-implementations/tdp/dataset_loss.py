@@ -44,15 +44,15 @@ def score_checkpoints(checkpoints: Sequence[str | Path], datasets: Sequence[str]
     fingerprints = {spec: data.fingerprint() for spec, data in loaded.items()}
     rows = []
     for path in checkpoints:
-        bundle, models, obs_norm, act_norm = load_trained(path)
-        cfg = OmegaConf.create(bundle["config"])
-        losses = make_losses(cfg, models, bundle["obs_dim"], bundle["action_dim"])
+        trained, models, obs_norm, act_norm = load_trained(path)
+        cfg = OmegaConf.create(trained.config)
+        losses = make_losses(cfg, models, trained.obs_dim, trained.action_dim)
         for spec, data in loaded.items():
             dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm), batch_size=batch_size)
             rows.append({
-                "checkpoint": str(path), "step": bundle["step"], "dataset": spec,
+                "checkpoint": str(path), "step": trained.step, "dataset": spec,
                 "dataset_fingerprint": fingerprints[spec],
-                "trained_on": fingerprints[spec] == bundle.get("dataset_fingerprint"),
+                "trained_on": fingerprints[spec] == trained.trained_on.dataset_fingerprint,
                 "losses": dataset_losses(losses, dataset, batches, seed),
             })
     return rows

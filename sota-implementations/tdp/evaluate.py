@@ -42,7 +42,6 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.checkpoint import content_digest  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
 from torchrl_tdp.files import as_json, atomic_write, write_json_atomic  # noqa: E402
@@ -112,29 +111,30 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     seed_everything(cfg.seed)
     main = dist_info.is_main
     out_dir = Path(cfg.evaluate.out_dir)
-    bundle, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
-    if bundle["dataset_id"] != cfg.dataset.spec:  # the task's settings (e.g. its replanning threshold) would not be the model's
-        raise ValueError(f"checkpoint {cfg.evaluate.checkpoint} was trained on {bundle['dataset_id']} (task="
-                         f"{bundle['config']['task']['name']}), but task={cfg.task.name} names {cfg.dataset.spec}: "
-                         f"evaluate it with task={bundle['config']['task']['name']}")
-    probe = make_eval_env(bundle, num_envs=1)
-    action_spec, spec = probe.action_spec, bundle["eval_env_spec"]
+    trained, models, obs_norm, act_norm = load_trained(cfg.evaluate.checkpoint)
+    trained_task = trained.config["task"]["name"]
+    if trained.trained_on.dataset_id != cfg.dataset.spec:  # the task's settings (e.g. its threshold) would not be the model's
+        raise ValueError(f"checkpoint {cfg.evaluate.checkpoint} was trained on {trained.trained_on.dataset_id} (task="
+                         f"{trained_task}), but task={cfg.task.name} names {cfg.dataset.spec}: "
+                         f"evaluate it with task={trained_task}")
+    probe = make_eval_env(trained, num_envs=1)
+    action_spec, spec = probe.action_spec, trained.trained_on.eval_env_spec
     close_env(probe)
-    planners = make_planners(cfg, list(cfg.evaluate.planners), models, bundle, obs_norm, act_norm, action_spec,
+    planners = make_planners(cfg, list(cfg.evaluate.planners), models, trained, obs_norm, act_norm, action_spec,
                              device=dist_info.device)
     max_steps = cfg.evaluate.max_steps or spec.get("max_episode_steps") or 1000
-    ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
+    ref = trained.trained_on.ref_scores
     is_maze = spec["id"].startswith("PointMaze")
     results, curves, snapshots = {}, {}, {}
-    digest = content_digest(bundle)
+    digest = trained.sha256
 
     results_path = out_dir / "results.json"
     earlier = _earlier_results(results_path, digest) if main else {}
 
     def write_results() -> None:
         write_json_atomic(results_path, {
-            "checkpoint": str(cfg.evaluate.checkpoint), "checkpoint_sha256": digest, "dataset": bundle["dataset_id"],
-            "dataset_fingerprint": bundle.get("dataset_fingerprint"), "step": bundle["step"],
+            "checkpoint": str(cfg.evaluate.checkpoint), "checkpoint_sha256": digest, "dataset": trained.trained_on.dataset_id,
+            "dataset_fingerprint": trained.trained_on.dataset_fingerprint, "step": trained.step,
             "max_steps": max_steps, "results": {**earlier, **results}})
 
     for name, planner in planners.items():
@@ -142,7 +142,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         episodes = cfg.evaluate.planner_episodes.get(name, cfg.evaluate.episodes)
         # no env runs an episode that is thrown away; env i of a round starts where it would in a larger batch
         num_envs = min(cfg.evaluate.num_envs, episodes)
-        env = make_eval_env(bundle, num_envs=num_envs, primer_from=planner, max_steps=max_steps)
+        env = make_eval_env(trained, num_envs=num_envs, primer_from=planner, max_steps=max_steps)
         # what a saved round depends on: the weights, the planner's settings, seeds, envs and where it ran
         key = {"checkpoint_sha256": digest, "planner": OmegaConf.to_container(cfg.planners[name], resolve=True),
                "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": max_steps,
@@ -187,7 +187,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         for name, r in results.items():
             for key in ("score_mean", "return_mean", "decisions_per_s", "denoise_steps_per_decision", "replan_interval"):
                 if key in r:
-                    logger.log_scalar(f"eval/{name}/{key}", r[key], step=bundle["step"])
+                    logger.log_scalar(f"eval/{name}/{key}", r[key], step=trained.step)
     close_logger(logger)
     print(table)
     print("[evaluate] plots: " + (", ".join(str(p) for p in plots) or "none (no plotted episode was kept)"))

@@ -53,7 +53,7 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_tdp.checkpoint import check_dataset, check_dimensions, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_tdp.checkpoint import Checkpoint, TrainedOn  # noqa: E402
 from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
@@ -117,30 +117,29 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     step, logger_state, init_record = 0, None, None
     resumed = cfg.train.resume and ckpt_path.exists()
     if resumed:
-        bundle = load_checkpoint(ckpt_path)
-        missing = [k for k in ("models", "ema_state", "optimizer", "rng_state", "model_config") if k not in bundle]
-        if missing:
-            raise ValueError(f"checkpoint {ckpt_path} cannot be resumed: it lacks {missing} (not a training checkpoint)")
-        _check_compatible(cfg, bundle, ckpt_path, data.dataset_id, fingerprint, obs_dim, action_dim)
-        models.load_state_dict(bundle["models"])
-        ema.load_state_dict(bundle["ema_state"])
-        optimizer.load_state_dict(bundle["optimizer"])
+        saved = Checkpoint.load(ckpt_path)
+        saved.require_training_state(ckpt_path, ("ema_state", "optimizer", "rng_state"))
+        _check_compatible(cfg, saved, ckpt_path, data.dataset_id, fingerprint, obs_dim, action_dim)
+        state = saved.training
+        models.load_state_dict(saved.models)
+        ema.load_state_dict(state["ema_state"])
+        optimizer.load_state_dict(state["optimizer"])
         for key, (old, new) in apply_optimizer_settings(cfg, optimizer).items():
-            print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {bundle['step']})")
-        saved_world = bundle.get("world_size", 1)
+            print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {saved.step})")
+        saved_world = state.get("world_size", 1)
         if saved_world == world_size:
-            torch.set_rng_state(bundle["rng_states"][dist_info.rank] if "rng_states" in bundle else bundle["rng_state"])
-            if device.type == "cuda" and bundle.get("cuda_rng_state") is not None:
-                torch.cuda.set_rng_state(bundle["cuda_rng_state"], device)
+            torch.set_rng_state(state["rng_states"][dist_info.rank] if "rng_states" in state else state["rng_state"])
+            if device.type == "cuda" and state.get("cuda_rng_state") is not None:
+                torch.cuda.set_rng_state(state["cuda_rng_state"], device)
         elif cfg.train.allow_world_size_change:
-            seed_everything(cfg.seed + dist_info.rank + bundle["step"])
+            seed_everything(cfg.seed + dist_info.rank + saved.step)
         else:
             raise ValueError(
                 f"checkpoint {ckpt_path} was trained by {saved_world} processes, this run has {world_size}: run with "
                 f"--nproc_per_node {saved_world}, or train.allow_world_size_change=true (the effective batch changes "
                 f"from {saved_world * cfg.train.batch_size} to {world_size * cfg.train.batch_size})"
             )
-        step, logger_state, init_record = bundle["step"], bundle.get("logger"), bundle.get("init_from")
+        step, logger_state, init_record = saved.step, state.get("logger"), state.get("init_from")
         print(f"[train] resumed from {ckpt_path} at step {step}")
     elif cfg.train.init_from:
         step, init_record = _init_weights(cfg, models, ema, data.dataset_id, fingerprint, obs_dim, action_dim)
@@ -157,30 +156,20 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
             dist.all_gather_object(rng_states, torch.get_rng_state())
         if not main_rank:
             return
-        save_checkpoint(ckpt_path, {
-            "step": at_step,
-            "config": OmegaConf.to_container(cfg, resolve=True),
-            "model_config": model_config(cfg),
-            "obs_dim": obs_dim,
-            "action_dim": action_dim,
-            "models": models.state_dict(),
-            "ema": ema.module.state_dict(),
-            "ema_state": ema.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "rng_state": rng_states[0],
-            "rng_states": rng_states,
-            "world_size": world_size,
-            "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-            "normalizers": {"observation": _normalizer_state(dataset.obs_normalizer),
-                            "action": _normalizer_state(dataset.action_normalizer)},
-            "dataset_id": data.dataset_id,
-            "dataset_fingerprint": fingerprint,
-            "ref_scores": [data.ref_min_score, data.ref_max_score] if data.ref_min_score is not None else None,
-            "eval_env_spec": data.eval_env_spec,
-            "observation_keys": list(data.observation_keys),
-            "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
-            "init_from": init_record,
-        })
+        Checkpoint(
+            step=at_step, config=OmegaConf.to_container(cfg, resolve=True), model_config=model_config(cfg),
+            obs_dim=obs_dim, action_dim=action_dim, models=models.state_dict(), ema=ema.module.state_dict(),
+            normalizers={"observation": _normalizer_state(dataset.obs_normalizer),
+                         "action": _normalizer_state(dataset.action_normalizer)},
+            trained_on=TrainedOn.of(data, fingerprint),
+            training={
+                "ema_state": ema.state_dict(), "optimizer": optimizer.state_dict(), "rng_state": rng_states[0],
+                "rng_states": rng_states, "world_size": world_size,
+                "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+                "init_from": init_record,
+            },
+        ).save(ckpt_path)
 
     models.train()
     bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not main_rank)
@@ -189,7 +178,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
         metrics = compute_gradients(loss_sum, models, dataset.sample().to(device), cfg.train.grad_clip)
         bad = [k for k, v in metrics.items() if (k.startswith("loss_") or k.startswith("grad_norm_")) and not math.isfinite(v)]
         if bad:
-            last = load_checkpoint(ckpt_path)["step"] if ckpt_path.exists() else None
+            last = Checkpoint.load(ckpt_path).step if ckpt_path.exists() else None
             raise FloatingPointError(
                 f"training diverged at step {step + 1}: non-finite {', '.join(f'{k}={metrics[k]}' for k in bad)} "
                 f"(train.lr={cfg.train.lr}); nothing was written, the last checkpoint "
@@ -222,18 +211,18 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     return ckpt_path
 
 
-def _check_compatible(cfg: DictConfig, bundle: dict, path: Path, dataset_id: str, fingerprint: str,
+def _check_compatible(cfg: DictConfig, checkpoint: Checkpoint, path: Path, dataset_id: str, fingerprint: str,
                       obs_dim: int, action_dim: int) -> None:
     """Refuse a checkpoint this run cannot continue: other sizes, model config or (unless
     ``train.allow_other_dataset``) dataset."""
-    check_dimensions(bundle, obs_dim, action_dim, f"dataset {dataset_id}")
-    if bundle["model_config"] != model_config(cfg):
+    checkpoint.check_dimensions(obs_dim, action_dim, f"dataset {dataset_id}")
+    if checkpoint.model_config != model_config(cfg):
         raise ValueError(
-            f"checkpoint {path} was trained with model config {bundle['model_config']}, "
+            f"checkpoint {path} was trained with model config {checkpoint.model_config}, "
             f"not {model_config(cfg)}: resume into another run_dir (or train.resume=false), or start "
             "(train.init_from) from a checkpoint of this profile"
         )
-    check_dataset(bundle, path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
+    checkpoint.check_dataset(path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
 
 
 def _init_weights(cfg: DictConfig, models, ema, dataset_id: str, fingerprint: str, obs_dim: int,
@@ -241,30 +230,29 @@ def _init_weights(cfg: DictConfig, models, ema, dataset_id: str, fingerprint: st
     """Start from the weights of ``train.init_from`` (a training or a zoo checkpoint) with a fresh
     optimizer, counting steps on from its step; returns (that step, the record kept in checkpoints)."""
     path = Path(cfg.train.init_from)
-    bundle = load_checkpoint(path)
-    _check_compatible(cfg, bundle, path, dataset_id, fingerprint, obs_dim, action_dim)
-    if bundle["step"] >= cfg.train.steps:
-        raise ValueError(f"train.init_from={path} was trained for {bundle['step']} steps, not fewer than "
+    start = Checkpoint.load(path)
+    _check_compatible(cfg, start, path, dataset_id, fingerprint, obs_dim, action_dim)
+    if start.step >= cfg.train.steps:
+        raise ValueError(f"train.init_from={path} was trained for {start.step} steps, not fewer than "
                          f"train.steps={cfg.train.steps}: nothing left to train")
-    models.load_state_dict(bundle["models"])  # a zoo checkpoint's models are its EMA weights
-    ema.module.load_state_dict(bundle.get("ema", bundle["models"]))
-    print(f"[train] starting from the weights of {path} at step {bundle['step']} (fresh optimizer)")
-    record = {"path": str(path), "sha256": file_sha256(path), "step": bundle["step"],
-              "dataset_fingerprint": bundle.get("dataset_fingerprint")}
-    return bundle["step"], record
+    models.load_state_dict(start.models)  # a zoo checkpoint's models are its EMA weights
+    ema.module.load_state_dict(start.weights(use_ema=True))
+    print(f"[train] starting from the weights of {path} at step {start.step} (fresh optimizer)")
+    record = {"path": str(path), "sha256": file_sha256(path), "step": start.step,
+              "dataset_fingerprint": start.trained_on.dataset_fingerprint}
+    return start.step, record
 
 
 def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int) -> None:
     """A few TDP episodes from the latest checkpoint's EMA weights, logged under ``eval/``."""
     if ckpt_path is None:
         return
-    bundle, models, obs_norm, act_norm = load_trained(ckpt_path)
-    env = make_eval_env(bundle, num_envs=1)
-    planner = make_planners(cfg, ["tdp"], models, bundle, obs_norm, act_norm, env.action_spec)["tdp"]
+    trained, models, obs_norm, act_norm = load_trained(ckpt_path)
+    env = make_eval_env(trained, num_envs=1)
+    planner = make_planners(cfg, ["tdp"], models, trained, obs_norm, act_norm, env.action_spec)["tdp"]
     env = env.append_transform(planner.make_tensordict_primer())
-    max_steps = cfg.evaluate.max_steps or bundle["eval_env_spec"].get("max_episode_steps") or 1000
-    ref = tuple(bundle["ref_scores"]) if bundle["ref_scores"] else None
-    result = evaluate_planner(env, planner, cfg.train.eval_episodes, max_steps, ref)
+    max_steps = cfg.evaluate.max_steps or planner.eval_env_spec.get("max_episode_steps") or 1000
+    result = evaluate_planner(env, planner, cfg.train.eval_episodes, max_steps, planner.ref_scores)
     close_env(env)
     if logger is not None:
         for key in ("return_mean", "score_mean", "decisions_per_s", "replan_interval"):

@@ -11,7 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from torchrl_tdp.checkpoint import check_dimensions
+from torchrl_tdp.checkpoint import Checkpoint
 from torchrl_tdp.data import SegmentDataset
 from torchrl_tdp.data.generate import load_or_generate
 from torchrl_tdp.data.normalizers import Normalizer
@@ -224,21 +224,21 @@ def make_ema(cfg: DictConfig, models: nn.Module) -> AveragedModel:
     return AveragedModel(models, multi_avg_fn=get_ema_multi_avg_fn(cfg.train.ema_decay), use_buffers=True)
 
 
-def make_eval_env(bundle: dict, num_envs: int, primer_from=None, max_steps: int | None = None):
+def make_eval_env(checkpoint: Checkpoint, num_envs: int, primer_from=None, max_steps: int | None = None):
     """The dataset's evaluation env, checked against the checkpoint's sizes."""
-    spec = bundle.get("eval_env_spec")
+    spec = checkpoint.trained_on.eval_env_spec
     if not spec:
         raise ValueError("the checkpoint records no evaluation environment (its dataset has no env spec)")
     env_id, kwargs = env_from_spec(spec)
     if max_steps:
         kwargs["max_episode_steps"] = max_steps
     env = make_env(env_id, kwargs, num_envs=num_envs, primer_from=primer_from,
-                   observation_keys=tuple(bundle.get("observation_keys") or DEFAULT_OBSERVATION_KEYS))
-    check_dimensions(bundle, env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], f"env {env_id}")
+                   observation_keys=checkpoint.trained_on.observation_keys or DEFAULT_OBSERVATION_KEYS)
+    checkpoint.check_dimensions(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], f"env {env_id}")
     return env
 
 
-def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, action_spec,
+def make_planners(cfg: DictConfig, names, models, checkpoint: Checkpoint, obs_norm, act_norm, action_spec,
                   device: torch.device | None = None) -> dict[str, Any]:
     """The planners ``names`` of ``cfg.planners`` on the trained models, on ``device`` (default
     ``cfg.device``)."""
@@ -247,7 +247,8 @@ def make_planners(cfg: DictConfig, names, models, bundle, obs_norm, act_norm, ac
         raise KeyError(f"unknown planners {unknown}: configured ones are {sorted(cfg.planners)}")
     device = device or resolve_device(cfg.device)
     return {
-        name: make_planner(cfg.planners[name], models, bundle["model_config"], obs_norm, act_norm, action_spec,
-                           loss_cfg=bundle["config"]["loss"], reward_scale=cfg.dataset.reward_scale).to(device)
+        name: make_planner(cfg.planners[name], models, checkpoint.model_config, obs_norm, act_norm, action_spec,
+                           loss_cfg=checkpoint.config["loss"], reward_scale=cfg.dataset.reward_scale,
+                           trained_on=checkpoint.trained_on).to(device)
         for name in names
     }

@@ -19,7 +19,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import Bounded, TensorSpec, Unbounded
 
+from torchrl_tdp.checkpoint import TrainedOn
 from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, Stage, condition_first_state, reverse_step
 
 STATE_KEYS = ("plans", "plan_values", "last_value", "steps_since_replan")
@@ -49,6 +51,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             model's distribution (Diffuser, TDP); below 1 draws plans nearer its mode (Decision
             Diffuser's reference code samples at 0.5).
         deterministic_seed: seed of the noise under a deterministic exploration type.
+        trained_on: what the model was trained on (:class:`~torchrl_tdp.checkpoint.TrainedOn`:
+            dataset, its env, observation keys, reference returns), as
+            :func:`~torchrl_tdp.load_planner` passes it; read back as ``eval_env_spec``,
+            ``observation_keys``, ``dataset_id`` and ``ref_scores``.
         validate: check observations, carried state and rewards for NaN/inf at every call (one
             host sync each); set ``False`` on an accelerator once inputs are known to be clean.
 
@@ -94,6 +100,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         is_init_key: NestedKey = "is_init",
         state_key: str = "planner",
         deterministic_seed: int = 0,
+        trained_on: TrainedOn | None = None,
         validate: bool = True,
     ):
         super().__init__()
@@ -129,6 +136,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.is_init_key = is_init_key
         self.state_key = state_key
         self.deterministic_seed = deterministic_seed
+        self.trained_on = trained_on or TrainedOn()
         self.validate = validate
         self._generator: torch.Generator | None = None
         self._warned_stateless = False
@@ -144,6 +152,27 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             + [("next", state_key, k) for k in names]
             + [(state_key, k) for k in self.diagnostic_keys]
         )
+
+    # -- what the model was trained on ------------------------------------------------------
+    @property
+    def eval_env_spec(self) -> dict | None:
+        """The gymnasium ``EnvSpec`` dict of the env the training data came from."""
+        return self.trained_on.eval_env_spec
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The dictionary observation entries concatenated into ``observation``, in order."""
+        return self.trained_on.observation_keys or DEFAULT_OBSERVATION_KEYS
+
+    @property
+    def dataset_id(self) -> str | None:
+        """The id of the dataset the model was trained on."""
+        return self.trained_on.dataset_id
+
+    @property
+    def ref_scores(self) -> tuple[float, float] | None:
+        """The ``(min, max)`` reference returns that normalize this task's scores."""
+        return self.trained_on.ref_scores
 
     # -- sizes ----------------------------------------------------------------------------
     @property

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import torch
 
+from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.files import atomic_write
 
 FORMAT = "torchrl_tdp/checkpoint/v1"
@@ -126,16 +127,15 @@ class TrainedOn:
     dataset_id: str | None = None
     dataset_fingerprint: str | None = None
     eval_env_spec: dict | None = None
-    observation_keys: tuple[str, ...] | None = None
+    observation_keys: tuple[str, ...] = DEFAULT_OBSERVATION_KEYS
     ref_scores: tuple[float, float] | None = None
 
     @classmethod
     def of(cls, data: Any, fingerprint: str | None = None) -> "TrainedOn":
         """What training on ``data`` (an :class:`~torchrl_tdp.data.OfflineData`) records;
         ``fingerprint`` when already computed (else ``data.fingerprint()``)."""
-        ref = (data.ref_min_score, data.ref_max_score) if data.ref_min_score is not None else None
         return cls(data.dataset_id, fingerprint or data.fingerprint(), data.eval_env_spec,
-                   tuple(data.observation_keys), ref)
+                   tuple(data.observation_keys), data.ref_scores)
 
 
 @dataclass
@@ -207,7 +207,7 @@ class Checkpoint:
             "normalizers": self.normalizers, "dataset_id": t.dataset_id, "dataset_fingerprint": t.dataset_fingerprint,
             "ref_scores": list(t.ref_scores) if t.ref_scores is not None else None,
             "eval_env_spec": t.eval_env_spec,
-            "observation_keys": list(t.observation_keys) if t.observation_keys is not None else None,
+            "observation_keys": list(t.observation_keys),
         }
         return {**bundle, **self.training}
 
@@ -247,14 +247,14 @@ _FIELDS = ("step", "config", "model_config", "obs_dim", "action_dim", "models", 
 
 def _from_v1(bundle: dict[str, Any]) -> Checkpoint:
     """``torchrl_tdp/checkpoint/v1``: one flat dict (older files may lack the dataset identity,
-    the observation keys or the EMA)."""
+    the observation keys, read as the loaders' default then, or the EMA)."""
     keys = bundle.get("observation_keys")
     ref = bundle.get("ref_scores")
     return Checkpoint(
         step=bundle["step"], config=bundle["config"], obs_dim=bundle["obs_dim"], action_dim=bundle["action_dim"],
         models=bundle["models"], normalizers=bundle["normalizers"], model_config=bundle.get("model_config"),
         trained_on=TrainedOn(bundle.get("dataset_id"), bundle.get("dataset_fingerprint"), bundle.get("eval_env_spec"),
-                             tuple(keys) if keys else None, tuple(ref) if ref else None),
+                             tuple(keys) if keys else DEFAULT_OBSERVATION_KEYS, tuple(ref) if ref else None),
         ema=bundle.get("ema"), training={k: v for k, v in bundle.items() if k not in _FIELDS},
         versions=bundle.get("versions") or {},
     )

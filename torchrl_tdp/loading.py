@@ -18,7 +18,7 @@ from torchrl_tdp.factory import make_models, make_planner
 from torchrl_tdp.planners import DiffusionPlannerBase
 
 
-def normalizers_from_bundle(checkpoint: Checkpoint) -> tuple[Normalizer, Normalizer]:
+def _normalizers(checkpoint: Checkpoint) -> tuple[Normalizer, Normalizer]:
     """The observation and action normalizers a checkpoint was trained with."""
     norms = checkpoint.normalizers
     return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
@@ -49,7 +49,7 @@ def load_trained(path: str | Path, use_ema: bool = True) -> tuple[Checkpoint, nn
     except RuntimeError as err:
         raise ValueError(f"checkpoint {path} does not match its own model config: {err}") from err
     models.eval()
-    return (checkpoint, models, *normalizers_from_bundle(checkpoint))
+    return (checkpoint, models, *_normalizers(checkpoint))
 
 
 def load_planner(

@@ -190,8 +190,7 @@ def _train(cfg: DictConfig) -> dict:
         loss.actor_network.load_state_dict(Checkpoint.load(actor_path(actors_dir, at)).models["actor"])
         per_step[at] = evaluate(cfg, loss.actor_network, data, obs_loc, obs_scale, device)
     max_steps = per_step[step].pop("max_steps")
-    result = average_checkpoints(per_step, (data.ref_min_score, data.ref_max_score)
-                                 if data.ref_min_score is not None else None)
+    result = average_checkpoints(per_step, data.ref_scores)
     write_json_atomic(out_dir / "results.json", {
         "checkpoint": str(ckpt_path), "dataset": data.dataset_id, "dataset_fingerprint": fingerprint,
         "step": step, "max_steps": max_steps,
@@ -221,10 +220,9 @@ def evaluate(cfg: DictConfig, actor, data, obs_loc, obs_scale, device, episodes:
     max_steps = cfg.evaluate.max_steps or (data.eval_env_spec or {}).get("max_episode_steps") or 1000
     num_envs = min(cfg.evaluate.num_envs, episodes)
     env = make_eval_env(data, num_envs, obs_loc, obs_scale, max_steps=max_steps)
-    ref = (data.ref_min_score, data.ref_max_score) if data.ref_min_score is not None else None
     actor.eval()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        result = evaluate_planner(env, actor.to(device), episodes, max_steps, ref, seed=seed,
+        result = evaluate_planner(env, actor.to(device), episodes, max_steps, data.ref_scores, seed=seed,
                                   progress=f"evaluate {cfg.algo.name}")
     close_env(env)
     return {**result, "max_steps": max_steps}

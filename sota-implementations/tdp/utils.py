@@ -15,7 +15,7 @@ from torchrl_tdp.checkpoint import Checkpoint
 from torchrl_tdp.data import SegmentDataset
 from torchrl_tdp.data.generate import load_or_generate
 from torchrl_tdp.data.normalizers import Normalizer
-from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS, OfflineData
+from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
 from torchrl_tdp.factory import make_planner, resolve_device
@@ -233,7 +233,7 @@ def make_eval_env(checkpoint: Checkpoint, num_envs: int, primer_from=None, max_s
     if max_steps:
         kwargs["max_episode_steps"] = max_steps
     env = make_env(env_id, kwargs, num_envs=num_envs, primer_from=primer_from,
-                   observation_keys=checkpoint.trained_on.observation_keys or DEFAULT_OBSERVATION_KEYS)
+                   observation_keys=checkpoint.trained_on.observation_keys)
     checkpoint.check_dimensions(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], f"env {env_id}")
     return env
 

@@ -67,6 +67,11 @@ class OfflineData:
         return self.transitions["action"].shape[-1]
 
     @property
+    def ref_scores(self) -> tuple[float, float] | None:
+        """The ``(min, max)`` reference returns scores are normalized with (``None`` without them)."""
+        return None if self.ref_min_score is None or self.ref_max_score is None else (self.ref_min_score, self.ref_max_score)
+
+    @property
     def num_episodes(self) -> int:
         """How many episodes the transitions hold."""
         return int(self.transitions["episode"].unique().numel())

@@ -21,7 +21,6 @@ from torchrl.data import Bounded, TensorSpec, Unbounded
 
 from torchrl_tdp.checkpoint import TrainedOn
 from torchrl_tdp.data.normalizers import Normalizer
-from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, Stage, condition_first_state, reverse_step
 
 STATE_KEYS = ("plans", "plan_values", "last_value", "steps_since_replan")
@@ -162,7 +161,7 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     @property
     def observation_keys(self) -> tuple[str, ...]:
         """The dictionary observation entries concatenated into ``observation``, in order."""
-        return self.trained_on.observation_keys or DEFAULT_OBSERVATION_KEYS
+        return self.trained_on.observation_keys
 
     @property
     def dataset_id(self) -> str | None:

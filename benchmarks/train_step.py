@@ -2,7 +2,7 @@
 
     python benchmarks/train_step.py --task hopper_medium --profile cpu --rounds 6 --steps 30
 
-The recipe's training step (``compute_gradients`` on a segment batch, then the optimizer step) on
+The recipe's training step (``Update.gradients`` on a segment batch, then the optimizer step) on
 one model, alternating PyTorch's per-tensor AdamW (its CPU default), ``foreach=True`` (the
 recipe's, ``make_optimizer``) and ``fused=True`` round by round, so that every implementation sees
 the same machine load. Prints the median steps/s of each, its ratio to the per-tensor loop, and
@@ -22,7 +22,7 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
-from utils import LossSum, compute_gradients, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
+from utils import LossSum, Update, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
 
 from torchrl_tdp.factory import make_models  # noqa: E402
 
@@ -45,10 +45,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim))
     optimizers = {name: torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay,
                                           **kwargs) for name, kwargs in IMPLEMENTATIONS.items()}
+    gradients = Update(loss_sum, models, optimizer=None, ema=None, grad_clip=cfg.train.grad_clip).gradients
     optimizer_ms: dict[str, list[float]] = {}
 
     def step(name: str) -> None:
-        compute_gradients(loss_sum, models, dataset.sample(), cfg.train.grad_clip)
+        gradients(dataset.sample())
         start = time.perf_counter()
         optimizers[name].step()
         optimizer_ms.setdefault(name, []).append(1000 * (time.perf_counter() - start))

@@ -16,7 +16,15 @@ import demo as demo_recipe  # noqa: E402
 import evaluate as evaluate_recipe  # noqa: E402
 import train as train_recipe  # noqa: E402
 
-from utils import FolderLock, make_eval_env, make_optimizer, make_planners, model_config  # noqa: E402
+from utils import (  # noqa: E402
+    FolderLock,
+    make_ema,
+    make_eval_env,
+    make_optimizer,
+    make_planners,
+    make_update,
+    model_config,
+)
 
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_tdp.diffusion import check_temporal_layout  # noqa: E402
@@ -252,6 +260,42 @@ def test_diverged_run_stops_and_keeps_the_last_good_checkpoint(maze_data, tmp_pa
     bundle = load_checkpoint(tmp_path / "checkpoint.pt")
     assert bundle["step"] >= 1
     assert all(torch.isfinite(v).all() for v in bundle["models"].values() if v.is_floating_point())
+
+
+def test_update_steps_once_and_keeps_the_weights_on_a_non_finite_loss(tmp_path):
+    from torch import nn
+
+    cfg = config(tmp_path, "train.ema_start=3", "train.ema_every=1", "train.ema_decay=0.5")
+    torch.manual_seed(0)
+    linear = nn.ModuleDict({"value": nn.Linear(3, 1)})  # a loss on one weight vector: its step is known
+
+    class Square(nn.Module):
+        def forward(self, batch):
+            out = linear["value"](batch)
+            return (out ** 2).mean(), {"loss_value": (out ** 2).mean()}
+
+    optimizer = torch.optim.SGD(linear.parameters(), lr=0.1)
+    ema = make_ema(cfg, linear)
+    update = make_update(cfg, Square(), linear, optimizer, ema)
+    batch = torch.ones(2, 3)
+    before = [p.detach().clone() for p in linear.parameters()]
+    grads = [torch.autograd.grad((linear["value"](batch) ** 2).mean(), p)[0] for p in linear.parameters()]
+    norm = torch.cat([g.flatten() for g in grads]).norm()
+    assert norm > cfg.train.grad_clip  # so that the step is clipped
+    metrics = update(batch, step=1)
+    for p, b, g in zip(linear.parameters(), before, grads):
+        torch.testing.assert_close(p.detach(), b - 0.1 * g * cfg.train.grad_clip / norm)  # one clipped SGD step
+    assert metrics["grad_norm_value"] == pytest.approx(float(norm))
+    assert set(metrics) == {"loss_value", "grad_norm_value"}
+    torch.testing.assert_close(ema.module["value"].weight, linear["value"].weight)  # copied before ema_start
+    update(batch, step=3)  # AveragedModel's first average is a copy
+    previous = ema.module["value"].weight.detach().clone()
+    update(batch, step=4)
+    torch.testing.assert_close(ema.module["value"].weight, 0.5 * previous + 0.5 * linear["value"].weight)
+    kept = [p.detach().clone() for p in linear.parameters()]
+    with pytest.raises(FloatingPointError, match="diverged at step 5: non-finite loss_value=nan"):
+        update(torch.full((2, 3), float("nan")), step=5)
+    assert all(torch.equal(p, k) for p, k in zip(linear.parameters(), kept))
 
 
 def test_flipped_bytes_in_a_checkpoint_are_refused(tmp_path):

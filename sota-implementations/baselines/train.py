@@ -33,9 +33,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from utils import (  # noqa: E402
     BC_ALGOS,
+    Update,
     evaluated_steps,
-    is_finite,
-    loss_terms,
     make_actor_schedule,
     make_eval_env,
     make_loss,
@@ -45,7 +44,6 @@ from utils import (  # noqa: E402
     observation_stats,
     q_diagnostics,
     reward_transform,
-    updates_targets,
     validate_config,
 )
 
@@ -94,29 +92,11 @@ def _train(cfg: DictConfig) -> dict:
     loss = loss.to(device)
     optimizers = make_optimizers(cfg, loss)
     schedule = make_actor_schedule(cfg, optimizers["actor"])
+    update = Update(cfg, loss, optimizers, schedule, target_update)
     step, logger_state = 0, None
     if cfg.train.resume and ckpt_path.exists():
-        saved = Checkpoint.load(ckpt_path)
-        state = saved.training
-        if state.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
-            raise ValueError(f"checkpoint {ckpt_path} was trained with algo {state.get('algo')}, not "
-                             f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
-        saved.check_dataset(ckpt_path, data.dataset_id, fingerprint, cfg.train.allow_other_dataset)
-        saved.require_training_state(ckpt_path, ("optimizers", "rng_state"))
-        loss.load_state_dict(saved.models)
-        for name, opt_state in state["optimizers"].items():
-            optimizers[name].load_state_dict(opt_state)
-        if schedule is not None:
-            schedule.load_state_dict(state["schedule"])
-        torch.set_rng_state(state["rng_state"])
-        step, logger_state = saved.step, state.get("logger")
-        missing = [s for s in actor_steps if s <= step and not actor_path(actors_dir, s).exists()]
-        if missing:
-            raise ValueError(f"checkpoint {ckpt_path} is at step {step} but {actors_dir} lacks the actors of steps "
-                             f"{missing} that the evaluation averages (evaluate.checkpoints={cfg.evaluate.checkpoints}, "
-                             f"evaluate.checkpoint_spacing={cfg.evaluate.checkpoint_spacing}): train again with "
-                             "train.resume=false (or another run_dir), or evaluate the steps it has")
-        print(f"[baselines] resumed from {ckpt_path} at step {step}")
+        step, logger_state = _resume(cfg, ckpt_path, loss, optimizers, schedule, data.dataset_id, fingerprint,
+                                     actors_dir, actor_steps)
     logger = make_logger(cfg, f"baseline-{cfg.task.name}-{cfg.algo.name}-s{cfg.seed}", logger_state)
     if logger is not None and step == 0:
         logger.log_hparams(cfg)
@@ -141,22 +121,12 @@ def _train(cfg: DictConfig) -> dict:
     window_start, window_steps = time.perf_counter(), 0
     while step < cfg.train.steps:
         batch = buffer.sample().to(device)
-        terms = loss_terms(cfg, loss, batch, step + 1)
-        if not is_finite(terms):
-            raise FloatingPointError(
-                f"training diverged at step {step + 1}: non-finite "
-                f"{', '.join(f'{k}={float(v):.4g}' for k, v in terms.items())}; nothing was written")
-        for opt in optimizers.values():
-            opt.zero_grad(set_to_none=True)
-        sum(v for k, v in terms.items() if k.startswith("loss_")).backward()
-        for opt in optimizers.values():
-            opt.step()
-        if schedule is not None:
-            schedule.step()
+        try:
+            terms = update(batch, step + 1)
+        except FloatingPointError as err:
+            raise FloatingPointError(f"{err}; nothing was written") from None
         step += 1
         window_steps += 1
-        if target_update is not None and updates_targets(cfg, step):
-            target_update.step()
         if step % cfg.train.log_every == 0 or step == cfg.train.steps:
             metrics = {k: float(v.detach()) for k, v in terms.items()}
             metrics["steps_per_s"] = window_steps / (time.perf_counter() - window_start)
@@ -204,6 +174,33 @@ def _train(cfg: DictConfig) -> dict:
     print(f"[baselines] {cfg.algo.name}: {score}return {result['return_mean']:.1f} over {result['episodes']} episodes, "
           f"averaged over the actors of steps {actor_steps}")
     return result
+
+
+def _resume(cfg: DictConfig, ckpt_path: Path, loss, optimizers: dict, schedule, dataset_id: str, fingerprint: str,
+            actors_dir: Path, actor_steps: list[int]) -> tuple[int, dict | None]:
+    """Load the run's checkpoint into the loss, optimizers and schedule, and the RNG; returns (its
+    step, the logger's state). Refused for another algo or dataset, or with kept actors missing."""
+    saved = Checkpoint.load(ckpt_path)
+    state = saved.training
+    if state.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
+        raise ValueError(f"checkpoint {ckpt_path} was trained with algo {state.get('algo')}, not "
+                         f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
+    saved.check_dataset(ckpt_path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
+    saved.require_training_state(ckpt_path, ("optimizers", "rng_state"))
+    loss.load_state_dict(saved.models)
+    for name, opt_state in state["optimizers"].items():
+        optimizers[name].load_state_dict(opt_state)
+    if schedule is not None:
+        schedule.load_state_dict(state["schedule"])
+    torch.set_rng_state(state["rng_state"])
+    missing = [s for s in actor_steps if s <= saved.step and not actor_path(actors_dir, s).exists()]
+    if missing:
+        raise ValueError(f"checkpoint {ckpt_path} is at step {saved.step} but {actors_dir} lacks the actors of steps "
+                         f"{missing} that the evaluation averages (evaluate.checkpoints={cfg.evaluate.checkpoints}, "
+                         f"evaluate.checkpoint_spacing={cfg.evaluate.checkpoint_spacing}): train again with "
+                         "train.resume=false (or another run_dir), or evaluate the steps it has")
+    print(f"[baselines] resumed from {ckpt_path} at step {saved.step}")
+    return saved.step, state.get("logger")
 
 
 def actor_path(actors_dir: Path, step: int) -> Path:

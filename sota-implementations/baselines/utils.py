@@ -3,8 +3,6 @@ planners' datasets, with torchrl modules and a torchrl replay buffer."""
 from __future__ import annotations
 
 import math
-from typing import Any
-
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict
@@ -362,10 +360,33 @@ def q_diagnostics(loss: LossModule, batch: TensorDict) -> dict[str, float]:
     return {**values, "q_policy_minus_data": values["q_policy"] - values["q_data"]}
 
 
-def updates_targets(cfg: DictConfig, step: int) -> bool:
-    """Whether the target networks move after ``step``: every step, TD3+BC with its actor."""
-    return cfg.algo.name != "td3bc" or step % cfg.algo.policy_update_delay == 0
+class Update:
+    """One training step of the method, in one place: its loss terms at the step (:func:`loss_terms`),
+    backward through their sum, every optimizer's step, the actor's learning-rate schedule and the
+    target networks' soft update (every step; TD3+BC's with its actor).
 
+    ``update(batch, step)`` makes training step ``step`` (1-based) and returns the terms. A
+    non-finite term raises ``FloatingPointError`` before any optimizer steps.
+    """
 
-def is_finite(terms: dict[str, Any]) -> bool:
-    return all(math.isfinite(float(v.detach())) for v in terms.values())
+    def __init__(self, cfg: DictConfig, loss: LossModule, optimizers: dict[str, torch.optim.Optimizer],
+                 schedule: torch.optim.lr_scheduler.LRScheduler | None, target_update: SoftUpdate | None):
+        self.cfg, self.loss, self.optimizers, self.schedule, self.target_update = (
+            cfg, loss, optimizers, schedule, target_update)
+
+    def __call__(self, batch: TensorDict, step: int) -> dict[str, torch.Tensor]:
+        terms = loss_terms(self.cfg, self.loss, batch, step)
+        if not all(math.isfinite(float(v.detach())) for v in terms.values()):
+            raise FloatingPointError(f"training diverged at step {step}: non-finite "
+                                     + ", ".join(f"{k}={float(v):.4g}" for k, v in terms.items()))
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        sum(v for k, v in terms.items() if k.startswith("loss_")).backward()
+        for opt in self.optimizers.values():
+            opt.step()
+        if self.schedule is not None:
+            self.schedule.step()
+        if self.target_update is not None and (self.cfg.algo.name != "td3bc"
+                                               or step % self.cfg.algo.policy_update_delay == 0):
+            self.target_update.step()
+        return terms

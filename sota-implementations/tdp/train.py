@@ -18,7 +18,6 @@ rank's RNG state. A resume with another world size is refused unless
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
@@ -37,7 +36,6 @@ from utils import (  # noqa: E402
     apply_optimizer_settings,
     check_planners,
     close_logger,
-    compute_gradients,
     init_distributed,
     make_dataset,
     make_ema,
@@ -47,6 +45,7 @@ from utils import (  # noqa: E402
     make_offline_data,
     make_optimizer,
     make_planners,
+    make_update,
     model_config,
     seed_everything,
     set_cpu_math,
@@ -102,96 +101,41 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     dataset = make_dataset(cfg, data)
     print(f"[train] dataset {data.dataset_id}: {data.transitions.numel()} steps, {data.num_episodes} episodes "
           f"({time.perf_counter() - stage:.1f}s)")
-    obs_dim, action_dim = dataset.obs_dim, dataset.action_dim
     device = dist_info.device
-    models = make_models(model_config(cfg), obs_dim, action_dim).to(device)
+    models = make_models(model_config(cfg), dataset.obs_dim, dataset.action_dim).to(device)
     check_planners(cfg, models, dataset.obs_normalizer, dataset.action_normalizer)  # what loading would refuse
-    losses = make_losses(cfg, models, obs_dim, action_dim).to(device)
-    loss_sum = LossSum(losses)
+    loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim).to(device))
     if world_size > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         loss_sum = DistributedDataParallel(loss_sum, broadcast_buffers=False)  # broadcasts rank 0's weights
     optimizer = make_optimizer(cfg, models)
     ema = make_ema(cfg, models)
-    step, logger_state, init_record = 0, None, None
+    update = make_update(cfg, loss_sum, models, optimizer, ema)
+    run = _Run(cfg, dist_info, ckpt_path, data, fingerprint, dataset, models, optimizer, ema)
     resumed = cfg.train.resume and ckpt_path.exists()
     if resumed:
-        saved = Checkpoint.load(ckpt_path)
-        saved.require_training_state(ckpt_path, ("ema_state", "optimizer", "rng_state"))
-        _check_compatible(cfg, saved, ckpt_path, data.dataset_id, fingerprint, obs_dim, action_dim)
-        state = saved.training
-        models.load_state_dict(saved.models)
-        ema.load_state_dict(state["ema_state"])
-        optimizer.load_state_dict(state["optimizer"])
-        for key, (old, new) in apply_optimizer_settings(cfg, optimizer).items():
-            print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {saved.step})")
-        saved_world = state.get("world_size", 1)
-        if saved_world == world_size:
-            torch.set_rng_state(state["rng_states"][dist_info.rank] if "rng_states" in state else state["rng_state"])
-            if device.type == "cuda" and state.get("cuda_rng_state") is not None:
-                torch.cuda.set_rng_state(state["cuda_rng_state"], device)
-        elif cfg.train.allow_world_size_change:
-            seed_everything(cfg.seed + dist_info.rank + saved.step)
-        else:
-            raise ValueError(
-                f"checkpoint {ckpt_path} was trained by {saved_world} processes, this run has {world_size}: run with "
-                f"--nproc_per_node {saved_world}, or train.allow_world_size_change=true (the effective batch changes "
-                f"from {saved_world * cfg.train.batch_size} to {world_size * cfg.train.batch_size})"
-            )
-        step, logger_state, init_record = saved.step, state.get("logger"), state.get("init_from")
-        print(f"[train] resumed from {ckpt_path} at step {step}")
+        run.resume()
     elif cfg.train.init_from:
-        step, init_record = _init_weights(cfg, models, ema, data.dataset_id, fingerprint, obs_dim, action_dim)
-    logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", logger_state) if main_rank else None
+        run.init_from(Path(cfg.train.init_from))
+    logger = make_logger(cfg, f"train-{cfg.task.name}-{cfg.profile.name}", run.logger_state) if main_rank else None
     if logger is not None and not resumed:
         logger.log_hparams(cfg)
 
-    def checkpoint(at_step: int) -> None:
-        rng_states = [torch.get_rng_state()]
-        if world_size > 1:
-            import torch.distributed as dist
-
-            rng_states = [None] * world_size
-            dist.all_gather_object(rng_states, torch.get_rng_state())
-        if not main_rank:
-            return
-        Checkpoint(
-            step=at_step, config=OmegaConf.to_container(cfg, resolve=True), model_config=model_config(cfg),
-            obs_dim=obs_dim, action_dim=action_dim, models=models.state_dict(), ema=ema.module.state_dict(),
-            normalizers={"observation": _normalizer_state(dataset.obs_normalizer),
-                         "action": _normalizer_state(dataset.action_normalizer)},
-            trained_on=TrainedOn.of(data, fingerprint),
-            training={
-                "ema_state": ema.state_dict(), "optimizer": optimizer.state_dict(), "rng_state": rng_states[0],
-                "rng_states": rng_states, "world_size": world_size,
-                "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-                "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
-                "init_from": init_record,
-            },
-        ).save(ckpt_path)
-
     models.train()
+    step = run.step
     bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not main_rank)
     window_start, window_steps = time.perf_counter(), 0
     while step < cfg.train.steps:
-        metrics = compute_gradients(loss_sum, models, dataset.sample().to(device), cfg.train.grad_clip)
-        bad = [k for k, v in metrics.items() if (k.startswith("loss_") or k.startswith("grad_norm_")) and not math.isfinite(v)]
-        if bad:
+        try:
+            metrics = update(dataset.sample().to(device), step + 1)
+        except FloatingPointError as err:
             last = Checkpoint.load(ckpt_path).step if ckpt_path.exists() else None
             raise FloatingPointError(
-                f"training diverged at step {step + 1}: non-finite {', '.join(f'{k}={metrics[k]}' for k in bad)} "
-                f"(train.lr={cfg.train.lr}); nothing was written, the last checkpoint "
-                f"{'is step ' + str(last) if last is not None else 'does not exist'}"
-            )
-        optimizer.step()
+                f"{err} (train.lr={cfg.train.lr}); nothing was written, the last checkpoint "
+                f"{'is step ' + str(last) if last is not None else 'does not exist'}") from None
         step += 1
         window_steps += 1
-        if step % cfg.train.ema_every == 0:
-            if step < cfg.train.ema_start:
-                ema.module.load_state_dict(models.state_dict())
-            else:
-                ema.update_parameters(models)
         if step % cfg.train.log_every == 0 or step == cfg.train.steps:
             metrics["steps_per_s"] = window_steps / (time.perf_counter() - window_start)
             window_start, window_steps = time.perf_counter(), 0
@@ -201,7 +145,7 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
                 for key, value in metrics.items():
                     logger.log_scalar(f"train/{key}", value, step=step)
         if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
-            checkpoint(step)
+            run.save(step, logger)
         if main_rank and cfg.train.eval_every and step % cfg.train.eval_every == 0:
             with torch.random.fork_rng():  # building and running the planner leave the training's random stream
                 quick_evaluation(cfg, ckpt_path if ckpt_path.exists() else None, logger, step)
@@ -209,6 +153,94 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
     bar.close()
     close_logger(logger)
     return ckpt_path
+
+
+class _Run:
+    """A training run's state on disk: resuming it, starting it from other weights (``init_from``)
+    and writing its checkpoint (every rank's RNG state, rank 0 alone writes)."""
+
+    def __init__(self, cfg: DictConfig, dist_info: Distributed, ckpt_path: Path, data, fingerprint: str, dataset,
+                 models, optimizer, ema):
+        self.cfg, self.dist_info, self.ckpt_path = cfg, dist_info, ckpt_path
+        self.data, self.fingerprint, self.dataset = data, fingerprint, dataset
+        self.models, self.optimizer, self.ema = models, optimizer, ema
+        self.step, self.logger_state, self.init_record = 0, None, None
+
+    def _check_compatible(self, checkpoint: Checkpoint, path: Path) -> None:
+        _check_compatible(self.cfg, checkpoint, path, self.data.dataset_id, self.fingerprint, self.dataset.obs_dim,
+                          self.dataset.action_dim)
+
+    def resume(self) -> None:
+        """Weights, EMA, optimizer (at this run's lr / weight decay), RNG, logger and step of the checkpoint."""
+        cfg, path, rank, world_size = self.cfg, self.ckpt_path, self.dist_info.rank, self.dist_info.world_size
+        saved = Checkpoint.load(path)
+        saved.require_training_state(path, ("ema_state", "optimizer", "rng_state"))
+        self._check_compatible(saved, path)
+        state = saved.training
+        self.models.load_state_dict(saved.models)
+        self.ema.load_state_dict(state["ema_state"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        for key, (old, new) in apply_optimizer_settings(cfg, self.optimizer).items():
+            print(f"[train] resuming with train.{key}={new} (the checkpoint trained with {old} until step {saved.step})")
+        saved_world = state.get("world_size", 1)
+        if saved_world == world_size:
+            torch.set_rng_state(state["rng_states"][rank] if "rng_states" in state else state["rng_state"])
+            device = self.dist_info.device
+            if device.type == "cuda" and state.get("cuda_rng_state") is not None:
+                torch.cuda.set_rng_state(state["cuda_rng_state"], device)
+        elif cfg.train.allow_world_size_change:
+            seed_everything(cfg.seed + rank + saved.step)
+        else:
+            raise ValueError(
+                f"checkpoint {path} was trained by {saved_world} processes, this run has {world_size}: run with "
+                f"--nproc_per_node {saved_world}, or train.allow_world_size_change=true (the effective batch changes "
+                f"from {saved_world * cfg.train.batch_size} to {world_size * cfg.train.batch_size})"
+            )
+        self.step, self.logger_state, self.init_record = saved.step, state.get("logger"), state.get("init_from")
+        print(f"[train] resumed from {path} at step {self.step}")
+
+    def init_from(self, path: Path) -> None:
+        """Start from the weights of ``path`` (a training or a zoo checkpoint) with a fresh optimizer,
+        counting steps on from its step; the checkpoints record where they started."""
+        start = Checkpoint.load(path)
+        self._check_compatible(start, path)
+        if start.step >= self.cfg.train.steps:
+            raise ValueError(f"train.init_from={path} was trained for {start.step} steps, not fewer than "
+                             f"train.steps={self.cfg.train.steps}: nothing left to train")
+        self.models.load_state_dict(start.models)  # a zoo checkpoint's models are its EMA weights
+        self.ema.module.load_state_dict(start.weights(use_ema=True))
+        print(f"[train] starting from the weights of {path} at step {start.step} (fresh optimizer)")
+        self.step = start.step
+        self.init_record = {"path": str(path), "sha256": file_sha256(path), "step": start.step,
+                            "dataset_fingerprint": start.trained_on.dataset_fingerprint}
+
+    def save(self, step: int, logger) -> None:
+        """Write the checkpoint of ``step`` atomically (a collective call under torchrun)."""
+        world_size, device = self.dist_info.world_size, self.dist_info.device
+        rng_states = [torch.get_rng_state()]
+        if world_size > 1:
+            import torch.distributed as dist
+
+            rng_states = [None] * world_size
+            dist.all_gather_object(rng_states, torch.get_rng_state())
+        if not self.dist_info.is_main:
+            return
+        cfg, dataset = self.cfg, self.dataset
+        Checkpoint(
+            step=step, config=OmegaConf.to_container(cfg, resolve=True), model_config=model_config(cfg),
+            obs_dim=dataset.obs_dim, action_dim=dataset.action_dim, models=self.models.state_dict(),
+            ema=self.ema.module.state_dict(),
+            normalizers={"observation": _normalizer_state(dataset.obs_normalizer),
+                         "action": _normalizer_state(dataset.action_normalizer)},
+            trained_on=TrainedOn.of(self.data, self.fingerprint),
+            training={
+                "ema_state": self.ema.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "rng_state": rng_states[0], "rng_states": rng_states, "world_size": world_size,
+                "cuda_rng_state": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+                "init_from": self.init_record,
+            },
+        ).save(self.ckpt_path)
 
 
 def _check_compatible(cfg: DictConfig, checkpoint: Checkpoint, path: Path, dataset_id: str, fingerprint: str,
@@ -223,24 +255,6 @@ def _check_compatible(cfg: DictConfig, checkpoint: Checkpoint, path: Path, datas
             "(train.init_from) from a checkpoint of this profile"
         )
     checkpoint.check_dataset(path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
-
-
-def _init_weights(cfg: DictConfig, models, ema, dataset_id: str, fingerprint: str, obs_dim: int,
-                  action_dim: int) -> tuple[int, dict]:
-    """Start from the weights of ``train.init_from`` (a training or a zoo checkpoint) with a fresh
-    optimizer, counting steps on from its step; returns (that step, the record kept in checkpoints)."""
-    path = Path(cfg.train.init_from)
-    start = Checkpoint.load(path)
-    _check_compatible(cfg, start, path, dataset_id, fingerprint, obs_dim, action_dim)
-    if start.step >= cfg.train.steps:
-        raise ValueError(f"train.init_from={path} was trained for {start.step} steps, not fewer than "
-                         f"train.steps={cfg.train.steps}: nothing left to train")
-    models.load_state_dict(start.models)  # a zoo checkpoint's models are its EMA weights
-    ema.module.load_state_dict(start.weights(use_ema=True))
-    print(f"[train] starting from the weights of {path} at step {start.step} (fresh optimizer)")
-    record = {"path": str(path), "sha256": file_sha256(path), "step": start.step,
-              "dataset_fingerprint": start.trained_on.dataset_fingerprint}
-    return start.step, record
 
 
 def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int) -> None:

@@ -79,16 +79,52 @@ class LossSum(nn.Module):
         return total, outputs
 
 
-def compute_gradients(loss_sum: nn.Module, models: nn.ModuleDict, batch, grad_clip: float) -> dict[str, float]:
-    """The training step up to the optimizer's: ``loss_sum(batch)``, backward, each model's gradients
-    clipped to norm ``grad_clip``; returns every logged value and ``grad_norm_<model>`` (before clipping)."""
-    total, outputs = loss_sum(batch)
-    metrics = {key: float(value.detach()) for key, value in outputs.items()}
-    models.zero_grad(set_to_none=True)
-    total.backward()
-    for name, module in models.items():
-        metrics[f"grad_norm_{name}"] = float(torch.nn.utils.clip_grad_norm_(module.parameters(), grad_clip))
-    return metrics
+class Update:
+    """One training step on a segment batch, in one place: the losses, backward, each model's
+    gradients clipped to norm ``grad_clip``, the optimizer step and the EMA.
+
+    ``update(batch, step)`` makes training step ``step`` (1-based) and returns every logged value
+    and ``grad_norm_<model>`` (before clipping). A non-finite loss or gradient norm raises
+    ``FloatingPointError`` before the optimizer steps, so the weights stay as they were. The EMA
+    (none with ``ema=None``) averages every ``ema_every`` steps, and copies the weights until step
+    ``ema_start``.
+    """
+
+    def __init__(self, loss_sum: nn.Module, models: nn.ModuleDict, optimizer: torch.optim.Optimizer | None,
+                 ema: AveragedModel | None, grad_clip: float, ema_every: int = 1, ema_start: int = 0):
+        self.loss_sum, self.models, self.optimizer, self.ema = loss_sum, models, optimizer, ema
+        self.grad_clip, self.ema_every, self.ema_start = grad_clip, ema_every, ema_start
+
+    def gradients(self, batch) -> dict[str, float]:
+        """The step up to the optimizer's: losses, backward and clipping; returns the logged values."""
+        total, outputs = self.loss_sum(batch)
+        metrics = {key: float(value.detach()) for key, value in outputs.items()}
+        self.models.zero_grad(set_to_none=True)
+        total.backward()
+        for name, module in self.models.items():
+            metrics[f"grad_norm_{name}"] = float(torch.nn.utils.clip_grad_norm_(module.parameters(), self.grad_clip))
+        return metrics
+
+    def __call__(self, batch, step: int) -> dict[str, float]:
+        metrics = self.gradients(batch)
+        bad = [k for k, v in metrics.items() if k.startswith(("loss_", "grad_norm_")) and not math.isfinite(v)]
+        if bad:
+            raise FloatingPointError(f"training diverged at step {step}: non-finite "
+                                     + ", ".join(f"{k}={metrics[k]}" for k in bad))
+        self.optimizer.step()
+        if self.ema is not None and step % self.ema_every == 0:
+            if step < self.ema_start:
+                self.ema.module.load_state_dict(self.models.state_dict())
+            else:
+                self.ema.update_parameters(self.models)
+        return metrics
+
+
+def make_update(cfg: DictConfig, loss_sum: nn.Module, models: nn.ModuleDict, optimizer: torch.optim.Optimizer,
+                ema: AveragedModel) -> Update:
+    """The recipe's :class:`Update` at ``cfg.train``'s clipping and EMA settings."""
+    train = cfg.train
+    return Update(loss_sum, models, optimizer, ema, train.grad_clip, train.ema_every, train.ema_start)
 
 
 CONFIG_RULES = {

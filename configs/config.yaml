@@ -1,8 +1,20 @@
 # torchrl_tdp: hydra entry config. Pick a task and a compute profile:
 #   python sota-implementations/tdp/train.py task=pointmaze_umaze profile=cpu
+# Every planner runs the same trained model; evaluate.planners picks which to run. Each is a file of
+# configs/planner/ (variants extend their base there: unguided and bc extend tdp, ddim / warm_start / ...
+# extend diffuser), placed under planners.<name>; override one with planners.<name>.<key>=<value>.
 defaults:
   - task: pointmaze_umaze
   - profile: cpu
+  - planner@planners.tdp: tdp
+  - planner@planners.unguided: unguided
+  - planner@planners.bc: bc
+  - planner@planners.diffuser: diffuser
+  - planner@planners.ddim: ddim
+  - planner@planners.warm_start: warm_start
+  - planner@planners.tree_warm_start: tree_warm_start
+  - planner@planners.diffuser_interval: diffuser_interval
+  - planner@planners.dd: dd
   - _self_
 
 seed: 0
@@ -43,85 +55,6 @@ train:
   allow_other_dataset: false   # true: resume a checkpoint on another dataset (fine-tuning)
   allow_world_size_change: false  # true: resume a torchrun checkpoint with another number of processes
   threads: 2
-
-# every planner runs the same trained model; evaluate.planners picks which to run
-planners:
-  tdp:
-    type: tdp
-    triangular: full     # full: full-length plans, pending positions at pure noise | growing: the paper's
-    num_candidates: ${profile.num_candidates}
-    top_m: ${profile.top_m}
-    refine_depth: 0      # >0 (not in the paper): re-noise the carried plan this many levels before refining
-    replan: value
-    threshold: ${task.replan_threshold}
-    interval: 10
-    gamma: ${dataset.discount}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  unguided:              # the control: TDP on the same model without value guidance
-    type: tdp
-    triangular: ${planners.tdp.triangular}
-    num_candidates: ${profile.num_candidates}
-    top_m: ${profile.top_m}
-    refine_depth: ${planners.tdp.refine_depth}
-    replan: ${planners.tdp.replan}
-    threshold: ${planners.tdp.threshold}
-    interval: ${planners.tdp.interval}
-    gamma: ${dataset.discount}
-    guide: null
-    noise_scale: ${noise_scale}
-  bc:                    # behaviour cloning: the same model sampling one unguided plan (nothing to choose from)
-    type: tdp
-    triangular: ${planners.tdp.triangular}
-    num_candidates: 1
-    top_m: 1
-    refine_depth: ${planners.tdp.refine_depth}
-    replan: ${planners.tdp.replan}
-    threshold: ${planners.tdp.threshold}
-    interval: ${planners.tdp.interval}
-    gamma: ${dataset.discount}
-    guide: null
-    noise_scale: ${noise_scale}
-  diffuser:
-    type: diffuser
-    num_candidates: ${profile.num_candidates}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  ddim:
-    type: diffuser
-    sampler: ddim
-    stride: 4
-    num_candidates: ${profile.num_candidates}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  warm_start:
-    type: diffuser
-    warm_start_level: 5
-    num_candidates: ${profile.num_candidates}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  tree_warm_start:        # Tree-Warm-Start (Feng et al. 2024): warm start from the aggregation tree of past plans
-    type: tree_warm_start
-    warm_start_level: 5
-    tree_lambda: 0.99
-    merge_distance: 0.005
-    num_candidates: ${profile.num_candidates}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  diffuser_interval:
-    type: diffuser
-    replan_interval: 8
-    num_candidates: ${profile.num_candidates}
-    guide: ${guide}
-    noise_scale: ${noise_scale}
-  dd:                    # Decision Diffuser: needs a return-conditioned model (profile=cpu_dd / paper_dd)
-    type: dd
-    num_candidates: 1
-    target_return: ${task.dd_target_return}
-    condition_scale: ${task.returns_scale}
-    guidance_weight: 1.2
-    replan_interval: 1
-    noise_scale: ${noise_scale}
 
 noise_scale: 1.0         # sampling temperature of every planner, in (0, 1]: each noise drawn is multiplied by it
                          # (1: the model's distribution; Decision Diffuser's reference code samples at 0.5)

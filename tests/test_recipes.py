@@ -216,6 +216,21 @@ def test_a_killed_evaluation_resumes_at_its_first_unfinished_round(maze_data, tm
         assert other["returns"][:2] != [-1.0, -2.0]
 
 
+def test_planner_variants_extend_their_base_and_keep_their_own_settings(tmp_path):
+    cfg = OmegaConf.to_container(config(tmp_path, "planners.tdp.top_m=1", "planners.diffuser.num_candidates=2"),
+                                 resolve=True)["planners"]
+    tdp, unguided, bc = cfg["tdp"], cfg["unguided"], cfg["bc"]
+    assert tdp["guide"] is not None and unguided["guide"] is None and bc["guide"] is None
+    assert {k: v for k, v in unguided.items() if k not in ("guide", "top_m")} == {
+        k: v for k, v in tdp.items() if k not in ("guide", "top_m")}
+    assert tdp["top_m"] == 1 and unguided["top_m"] == 2  # an override of tdp stays tdp's (TINY: top_m 2)
+    assert (bc["num_candidates"], bc["top_m"]) == (1, 1)
+    for name in ("ddim", "warm_start", "tree_warm_start", "diffuser_interval"):
+        assert cfg[name]["guide"] == cfg["diffuser"]["guide"] and cfg[name]["num_candidates"] == 4, name
+    assert cfg["diffuser"]["num_candidates"] == 2
+    assert (cfg["ddim"]["sampler"], cfg["tree_warm_start"]["type"]) == ("ddim", "tree_warm_start")
+
+
 @pytest.mark.parametrize("task", sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")))
 @pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd"])
 def test_every_task_and_profile_composes(task, profile):

@@ -464,7 +464,8 @@ class Runner:
         if cell.calibrate is not None:
             cal = self.protocol["calibration"]
             episodes, seed = cal["episodes"], cell.seed + cal["seed_offset"]
-            overrides = [f"planners.tdp.replan={cell.calibrate}", "planners.tdp.threshold=inf", *cell.overrides]
+            overrides = [f"planners.{cell.planner}.replan={cell.calibrate}", f"planners.{cell.planner}.threshold=inf",
+                         *cell.overrides]
         else:
             episodes, seed = self.protocol["evaluate"]["episodes"], cell.seed
             overrides = list(cell.overrides)

@@ -1,0 +1,12 @@
+# TDP (the paper's planner): triangular initial plan, refinement of the top-m candidates, automatic replanning
+type: tdp
+triangular: full     # full: full-length plans, pending positions at pure noise | growing: the paper's
+num_candidates: ${profile.num_candidates}
+top_m: ${profile.top_m}
+refine_depth: 0      # >0 (not in the paper): re-noise the carried plan this many levels before refining
+replan: value        # value | state | interval | never
+threshold: ${task.replan_threshold}
+interval: 10
+gamma: ${dataset.discount}
+guide: ${guide}
+noise_scale: ${noise_scale}

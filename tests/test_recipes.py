@@ -595,8 +595,8 @@ def test_the_train_step_benchmark_times_each_adamw_on_the_recipes_training_step(
 
 @pytest.mark.parametrize("override, planner", [("planners.tdp.interval=0", "tdp"), ("planners.unguided.noise_scale=2", "unguided"),
                                                ("planners.tdp.threshold=nan", "tdp")])
-def test_planner_settings_loading_would_refuse_are_refused_before_training(maze_data, tmp_path, override, planner):
-    cfg = config(tmp_path, "train.steps=2", override)
+def test_planner_settings_loading_would_refuse_are_refused_before_any_data(tmp_path, override, planner):
+    cfg = config(tmp_path, "train.steps=2", "dataset.spec=minari:tdp/not-made-yet-v0", override)  # never loaded
     with pytest.raises(ValueError, match=f"config planners.{planner} is invalid for this run"):
         train_recipe.train(cfg)
     assert not (Path(cfg.run_dir) / "checkpoint.pt").exists()

@@ -25,6 +25,7 @@ from torchrl_tdp.planners import (
     TemporalDiffusionPlanner,
     TreeWarmStartPlanner,
 )
+from torchrl_tdp.schema import MODEL_DEFAULTS, MODEL_RULES, check_config
 
 PLANNER_TYPES = {"tdp": TemporalDiffusionPlanner, "diffuser": DiffuserPlanner, "dd": DecisionDiffuserPlanner,
                  "tree_warm_start": TreeWarmStartPlanner}
@@ -45,18 +46,23 @@ def transition_dim(model_cfg: Mapping, obs_dim: int, action_dim: int) -> int:
 
 
 def make_models(model_cfg: Mapping, obs_dim: int, action_dim: int) -> nn.ModuleDict:
-    """``denoiser`` and ``value`` on plans of ``transition_dim``; ``inverse_dynamics`` when states-only."""
+    """``denoiser`` and ``value`` on plans of ``transition_dim``; ``inverse_dynamics`` when states-only.
+
+    ``model_cfg`` is checked against :data:`~torchrl_tdp.schema.MODEL_RULES` (with
+    :data:`~torchrl_tdp.schema.MODEL_DEFAULTS` for the keys it leaves out)."""
+    model_cfg = {**MODEL_DEFAULTS, **model_cfg}
+    check_config(model_cfg, MODEL_RULES, prefix="model config ")
     d = transition_dim(model_cfg, obs_dim, action_dim)
     common = dict(
         num_steps=model_cfg["num_steps"], dim=model_cfg["dim"], dim_mults=tuple(model_cfg["dim_mults"]),
-        kernel_size=model_cfg.get("kernel_size", 5), level_conditioning=model_cfg.get("level_conditioning", "position"),
+        kernel_size=model_cfg["kernel_size"], level_conditioning=model_cfg["level_conditioning"],
     )
     models = nn.ModuleDict({
-        "denoiser": TemporalUnet(d, condition_dim=model_cfg.get("condition_dim", 0), **common),
-        "value": ValueNetwork(d, hidden_dim=model_cfg.get("value_hidden", 256), **common),
+        "denoiser": TemporalUnet(d, condition_dim=model_cfg["condition_dim"], **common),
+        "value": ValueNetwork(d, hidden_dim=model_cfg["value_hidden"], **common),
     })
-    if model_cfg.get("states_only", False):
-        models["inverse_dynamics"] = InverseDynamics(obs_dim, action_dim, hidden_dim=model_cfg.get("inverse_hidden", 256))
+    if model_cfg["states_only"]:
+        models["inverse_dynamics"] = InverseDynamics(obs_dim, action_dim, hidden_dim=model_cfg["inverse_hidden"])
     return models
 
 
@@ -108,7 +114,7 @@ def make_planner(
         action_normalizer,
         horizon=model_cfg["horizon"],
         guide=guide,
-        prediction=model_cfg.get("prediction", "epsilon"),
+        prediction=model_cfg.get("prediction", MODEL_DEFAULTS["prediction"]),
         inverse_dynamics=models["inverse_dynamics"] if "inverse_dynamics" in models else None,
         action_spec=action_spec,
         **options,

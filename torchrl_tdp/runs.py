@@ -1,22 +1,18 @@
-"""What every recipe run shares: seeding, config range checks and the logger (the folder lock
-and atomic writes are :mod:`torchrl_tdp.files`).
+"""What every recipe run shares: seeding, CPU math and the logger (the config schema is
+:mod:`torchrl_tdp.schema`, the folder lock and atomic writes are :mod:`torchrl_tdp.files`).
 
 Used by the TDP recipes (``sota-implementations/tdp``) and the offline-RL baselines
-(``sota-implementations/baselines``), so both refuse bad settings, lock and log the same way.
+(``sota-implementations/baselines``), so both seed and log the same way.
 """
 from __future__ import annotations
 
-import math
 import random
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger, get_logger
-
-Rule = tuple[Callable[[Any], bool], str]
 
 
 def set_cpu_math(threads: int) -> None:
@@ -31,25 +27,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def integer(minimum: int) -> Rule:
-    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum, f"an integer >= {minimum}"
-
-
-def number(low: float, high: float, low_open: bool = False) -> Rule:
-    def ok(v):
-        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
-            low < v if low_open else low <= v) and v <= high
-    return ok, f"a finite number in {'(' if low_open else '['}{low}, {high}]"
-
-
-def check_rules(cfg: DictConfig, rules: dict[str, Rule]) -> None:
-    """Raise ``ValueError`` naming the first key of ``rules`` whose value in ``cfg`` is out of range."""
-    for key, (ok, expected) in rules.items():
-        value = OmegaConf.select(cfg, key)
-        if not ok(value):
-            raise ValueError(f"config {key}={value!r} is invalid: expected {expected}")
 
 
 def check_writable(out_dir: Path) -> None:

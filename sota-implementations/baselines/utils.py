@@ -18,73 +18,26 @@ from torchrl.objectives import BCLoss, CQLLoss, IQLLoss, LossModule, SoftUpdate,
 
 from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.envs import env_from_spec, make_env
-from torchrl_tdp.runs import check_rules, integer, number
+from torchrl_tdp.schema import ALGO_RULES, BASELINE_RULES, STOCHASTIC_ACTOR_RULES, check_config, one_of
 
 ALGOS = ("iql", "cql", "td3bc", "bc", "bc_nll")
 ACTORS = {"iql": ("tanh_normal", "deterministic"), "cql": ("tanh_normal",), "td3bc": ("deterministic",),
           "bc": ("deterministic",), "bc_nll": ("tanh_normal",)}  # the actors each method trains
 BC_ALGOS = ("bc", "bc_nll")  # actor only: torchrl's BCLoss, by mean squared error / by likelihood
 
-COMMON_RULES = {
-    "train.steps": integer(1), "train.batch_size": integer(1), "train.log_every": integer(1),
-    "train.checkpoint_every": integer(1), "train.threads": integer(1), "train.eval_every": integer(0),
-    "train.eval_episodes": integer(1),
-    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1), "evaluate.checkpoints": integer(1),
-    "evaluate.checkpoint_spacing": integer(1), "algo.actor_lr": number(0, 1, low_open=True),
-    "algo.reward_multiplier": number(0, 1e6, low_open=True), "algo.reward_bias": number(-1e6, 1e6),
-}
-STOCHASTIC_ACTOR_RULES = {"algo.actor_scale_lb": number(0, 1e3, low_open=True),
-                          "algo.actor_log_std_offset": number(-20, 20)}
-SCALE_MAPPINGS = ("exp", "softplus", "biased_softplus_1.0")
-CRITIC_RULES = {"algo.critic_lr": number(0, 1, low_open=True), "algo.gamma": number(0, 1, low_open=True),
-                "algo.tau": number(0, 1, low_open=True)}
-ALGO_RULES = {
-    "iql": {**CRITIC_RULES, "algo.expectile": number(0, 1, low_open=True), "algo.temperature": number(0, 1e6, low_open=True)},
-    "cql": {**CRITIC_RULES, "algo.alpha_lr": number(0, 1, low_open=True), "algo.min_q_weight": number(0, 1e6),
-            "algo.temperature": number(0, 1e6, low_open=True), "algo.num_random": integer(1),
-            "algo.bc_steps": integer(0)},
-    "td3bc": {**CRITIC_RULES, "algo.alpha": number(0, 1e6), "algo.policy_noise": number(0, 1e6),
-              "algo.noise_clip": number(0, 1e6), "algo.policy_update_delay": integer(1)},
-    "bc": {},
-    "bc_nll": {},
-}
-
-
 def validate_config(cfg: DictConfig) -> None:
-    """Refuse an unknown algo, a mismatched actor or out-of-range settings before any work."""
-    if cfg.algo.name not in ALGOS:
-        raise ValueError(f"config algo.name={cfg.algo.name!r} is invalid: expected one of {ALGOS}")
+    """Refuse an unknown algo, a mismatched actor or out-of-range settings before any work
+    (:data:`torchrl_tdp.schema.BASELINE_RULES` and the method's :data:`~torchrl_tdp.schema.ALGO_RULES`)."""
+    check_config(cfg, {"algo.name": one_of(*ALGOS)})
     if cfg.algo.actor not in ACTORS[cfg.algo.name]:
         raise ValueError(f"config algo.actor={cfg.algo.actor!r} is invalid for {cfg.algo.name}: "
                          f"it trains a {' or a '.join(ACTORS[cfg.algo.name])} actor")
-    if cfg.algo.name == "cql" and cfg.algo.penalty not in ("torchrl", "per_state"):
-        raise ValueError(f"config algo.penalty={cfg.algo.penalty!r} is invalid: expected torchrl (CQLLoss's own "
-                         "penalty) or per_state (the CQL paper's log-sum-exp over each state's sampled actions)")
-    if cfg.algo.reward_normalization not in ("returns", "none"):
-        raise ValueError(f"config algo.reward_normalization={cfg.algo.reward_normalization!r} is invalid: "
-                         "expected returns or none")
-    for key, nullable in (("hidden_sizes", False), ("critic_hidden_sizes", True)):
-        hidden = cfg.algo[key]
-        if nullable and hidden is None:
-            continue
-        if not hidden or not all(integer(1)[0](h) for h in hidden):
-            raise ValueError(f"config algo.{key}={hidden!r} is invalid: expected a list of integers >= 1"
-                             + (" or null (hidden_sizes)" if nullable else ""))
-    if cfg.algo.init not in ("torch", "corl"):
-        raise ValueError(f"config algo.init={cfg.algo.init!r} is invalid: expected torch (torch's default "
-                         "initialization) or corl (CORL's)")
-    if cfg.algo.actor == "tanh_normal":
-        if cfg.algo.actor_scale_mapping not in SCALE_MAPPINGS:
-            raise ValueError(f"config algo.actor_scale_mapping={cfg.algo.actor_scale_mapping!r} is invalid: "
-                             f"expected one of {SCALE_MAPPINGS}")
-        check_rules(cfg, STOCHASTIC_ACTOR_RULES)
+    check_config(cfg, {**BASELINE_RULES, **ALGO_RULES[cfg.algo.name],
+                       **(STOCHASTIC_ACTOR_RULES if cfg.algo.actor == "tanh_normal" else {})})
     if (cfg.algo.name == "bc_nll") != (cfg.algo.loss_function is None):
         raise ValueError(f"config algo.loss_function={cfg.algo.loss_function!r} is invalid for {cfg.algo.name}: "
                          + ("bc_nll's loss is the actor's -log pi(a|s) (null)" if cfg.algo.name == "bc_nll"
                             else "expected l1, l2 or smooth_l1"))
-    check_rules(cfg, {**COMMON_RULES, **ALGO_RULES[cfg.algo.name]})
-    if cfg.evaluate.max_steps is not None and not integer(1)[0](cfg.evaluate.max_steps):
-        raise ValueError(f"config evaluate.max_steps={cfg.evaluate.max_steps!r} is invalid: expected null or an integer >= 1")
     if (cfg.evaluate.checkpoints - 1) * cfg.evaluate.checkpoint_spacing >= cfg.train.steps:
         raise ValueError(f"config evaluate.checkpoints={cfg.evaluate.checkpoints} x evaluate.checkpoint_spacing="
                          f"{cfg.evaluate.checkpoint_spacing} reach back past step 0 of train.steps={cfg.train.steps}: "

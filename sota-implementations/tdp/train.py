@@ -67,6 +67,7 @@ def _normalizer_state(norm) -> dict:
 def train(cfg: DictConfig) -> Path:
     """Run (or resume) training; returns the checkpoint path. One run per ``run_dir`` at a time."""
     validate_config(cfg)
+    check_planners(cfg)  # what loading the checkpoint would refuse, before any data or training
     dist_info = init_distributed(cfg)
     if dist_info.world_size == 1:
         with FolderLock(cfg.run_dir, "training run"):
@@ -103,7 +104,6 @@ def _train(cfg: DictConfig, dist_info: Distributed) -> Path:
           f"({time.perf_counter() - stage:.1f}s)")
     device = dist_info.device
     models = make_models(model_config(cfg), dataset.obs_dim, dataset.action_dim).to(device)
-    check_planners(cfg, models, dataset.obs_normalizer, dataset.action_normalizer)  # what loading would refuse
     loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim).to(device))
     if world_size > 1:
         from torch.nn.parallel import DistributedDataParallel

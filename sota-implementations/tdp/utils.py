@@ -16,24 +16,21 @@ from torchrl_tdp.data import SegmentDataset
 from torchrl_tdp.data.generate import load_or_generate
 from torchrl_tdp.data.normalizers import Normalizer
 from torchrl_tdp.data.offline import OfflineData
-from torchrl_tdp.diffusion import LAYOUTS, GuideConfig, check_temporal_layout
+from torchrl_tdp.diffusion import GuideConfig, check_temporal_layout
 from torchrl_tdp.envs import env_from_spec, make_env
-from torchrl_tdp.factory import make_planner, resolve_device
+from torchrl_tdp.factory import make_models, make_planner, resolve_device
 from torchrl_tdp.files import FolderLock  # noqa: F401  (the recipes import it from here)
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 from torchrl_tdp.runs import (  # noqa: F401  (the recipes import them from here)
-    check_rules,
     check_writable,
     close_logger,
-    integer,
     make_logger,
-    number,
     seed_everything,
     set_cpu_math,
 )
+from torchrl_tdp.schema import MODEL_RULES, TDP_RULES, check_config, integer
 
-MODEL_KEYS = ("horizon", "num_steps", "kappa", "dim", "dim_mults", "kernel_size", "level_conditioning",
-              "prediction", "value_hidden", "states_only", "inverse_hidden", "condition_dim")
+MODEL_KEYS = tuple(MODEL_RULES)  # the profile's keys that fix the networks' shapes
 
 
 @dataclass
@@ -127,27 +124,10 @@ def make_update(cfg: DictConfig, loss_sum: nn.Module, models: nn.ModuleDict, opt
     return Update(loss_sum, models, optimizer, ema, train.grad_clip, train.ema_every, train.ema_start)
 
 
-CONFIG_RULES = {
-    "profile.horizon": integer(1), "profile.num_steps": integer(1), "profile.kappa": integer(1),
-    "profile.dim": integer(1), "profile.num_candidates": integer(1), "profile.top_m": integer(1),
-    "profile.kernel_size": integer(1), "profile.value_hidden": integer(1), "profile.inverse_hidden": integer(1),
-    "profile.condition_dim": integer(0), "seed": integer(0),
-    "train.steps": integer(1), "train.batch_size": integer(1), "train.lr": number(0, math.inf, low_open=True),
-    "train.weight_decay": number(0, math.inf), "train.grad_clip": number(0, math.inf, low_open=True),
-    "train.ema_decay": number(0, 1), "train.ema_every": integer(1), "train.ema_start": integer(0),
-    "train.log_every": integer(1), "train.checkpoint_every": integer(1), "train.eval_every": integer(0),
-    "train.eval_episodes": integer(1), "train.threads": integer(1),
-    "loss.uniform_prob": number(0, 1), "loss.crop_prob": number(0, 1), "loss.action_weight": number(0, 1e6),
-    "loss.condition_dropout": number(0, 1), "task.returns_scale": number(0, 1e9, low_open=True),
-    "dataset.discount": number(0, 1, low_open=True), "dataset.reward_scale": number(-1e9, 1e9),
-    "evaluate.episodes": integer(1), "evaluate.num_envs": integer(1),
-    "dataset_loss.batches": integer(1), "dataset_loss.batch_size": integer(1),
-}
-
-
 def validate_config(cfg: DictConfig) -> None:
-    """Refuse out-of-range or mistyped settings before any work, naming the key, value and range."""
-    check_rules(cfg, CONFIG_RULES)
+    """Refuse out-of-range or mistyped settings before any work, naming the key, value and range
+    (:data:`torchrl_tdp.schema.TDP_RULES`; the planners' own settings when they are built)."""
+    check_config(cfg, TDP_RULES)
     for name, planner in cfg.planners.items():
         if planner.get("guide") is not None:
             try:
@@ -158,33 +138,25 @@ def validate_config(cfg: DictConfig) -> None:
         if name not in cfg.planners or not integer(1)[0](episodes):
             raise ValueError(f"config evaluate.planner_episodes.{name}={episodes!r} is invalid: expected a configured "
                              f"planner ({sorted(cfg.planners)}) and an integer >= 1")
-    for key in ("evaluate.max_steps", "dataset.value_horizon"):
-        value = OmegaConf.select(cfg, key)
-        if value is not None and not integer(1)[0](value):
-            raise ValueError(f"config {key}={value!r} is invalid: expected null or an integer >= 1")
-    mults = cfg.profile.dim_mults
-    if not mults or not all(integer(1)[0](m) for m in mults):
-        raise ValueError(f"config profile.dim_mults={list(mults) if mults else mults!r} is invalid: expected a "
-                         "non-empty list of integers >= 1 (one per U-Net level)")
-    if cfg.loss.layout not in LAYOUTS:
-        raise ValueError(f"config loss.layout={cfg.loss.layout!r} is invalid: expected one of {LAYOUTS}")
     if cfg.loss.layout != "uniform":
         p = cfg.profile
         check_temporal_layout(p.horizon, p.kappa, p.num_steps, 2 if p.states_only else 1)
 
 
-def check_planners(cfg: DictConfig, models, obs_norm, act_norm) -> None:
+def check_planners(cfg: DictConfig) -> None:
     """Build the planners the run evaluates (``evaluate.planners``, and ``tdp`` for the quick
-    evaluations of ``train.eval_every``) on ``models`` before training: a setting that loading the
-    finished checkpoint would refuse is refused now, naming the planner."""
+    evaluations of ``train.eval_every``) on the profile's networks for one observation and one
+    action dimension, before any data is loaded: a setting that loading the finished checkpoint
+    would refuse is refused now, naming the planner."""
     model_cfg, loss_cfg = model_config(cfg), OmegaConf.to_container(cfg.loss, resolve=True)
+    models, norm = make_models(model_cfg, 1, 1), Normalizer(torch.zeros(1), torch.ones(1))
     for name in dict.fromkeys([*cfg.evaluate.planners, *(["tdp"] if cfg.train.eval_every else [])]):
         if name not in cfg.planners:
             raise ValueError(f"config evaluate.planners names {name!r}, which cfg.planners does not configure: "
                              f"expected some of {sorted(cfg.planners)}")
         planner_cfg = cfg.planners[name]
         try:
-            make_planner(OmegaConf.to_container(planner_cfg, resolve=True), models, model_cfg, obs_norm, act_norm,
+            make_planner(OmegaConf.to_container(planner_cfg, resolve=True), models, model_cfg, norm, norm,
                          loss_cfg=loss_cfg, reward_scale=cfg.dataset.reward_scale)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"config planners.{name} is invalid for this run ({type(err).__name__}: {err}); "

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The core install as a user gets it: the built wheel and its core dependencies only (no extra), in a
-# fresh virtual environment outside the checkout. tdp-evaluate must run a zoo model, and tdp-generate
-# must name the extras it needs in one line.
+# fresh virtual environment outside the checkout. tdp-evaluate and the README's quickstart must run a zoo
+# model (and say where the zoo is looked for when it is not there), and tdp-generate must name the extras
+# it needs in one line.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 work="$(mktemp -d)"
@@ -17,6 +18,13 @@ for module in omegaconf hydra wandb matplotlib minari gymnasium_robotics; do
 done
 cd "$work"  # the installed package only, not the checkout's sources
 "$work/venv/bin/tdp-evaluate" hopper_medium-cpu-s0 --zoo "$repo/zoo" --episodes 1 --num-envs 1 --max-steps 5
+# the README's quickstart, as written, with the zoo a checkout holds
+"$py" -c "import re, sys; sys.stdout.write(re.search(r'## Quickstart.*?\x60\x60\x60python\n(.*?)\x60\x60\x60', open('$repo/README.md').read(), re.S).group(1))" > quickstart.py
+TORCHRL_TDP_ZOO="$repo/zoo" "$py" quickstart.py
+if message="$(TORCHRL_TDP_ZOO="$work/no-zoo" "$work/venv/bin/tdp-evaluate" hopper_medium-cpu-s0 2>&1)"; then
+  echo "core install check: tdp-evaluate ran without a zoo"; exit 1
+fi
+printf '%s\n' "$message" | grep -q "TORCHRL_TDP_ZOO" || { echo "core install check: no zoo, no hint: $message"; exit 1; }
 if message="$("$work/venv/bin/tdp-generate" pointmaze-umaze 2>&1)"; then
   echo "core install check: tdp-generate ran without minari"; exit 1
 fi

@@ -31,7 +31,7 @@ BASELINE_TINY = ("algo.hidden_sizes=[8,8]", "train.batch_size=8", "train.steps=6
 def protocol(tmp_path, monkeypatch):
     monkeypatch.setattr(harness, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(harness, "RUNS", tmp_path / "runs")
-    monkeypatch.setattr(torchrl_tdp.zoo, "ZOO", tmp_path / "no-zoo")  # the committed models are not these tiny ones
+    monkeypatch.setenv(torchrl_tdp.zoo.ZOO_ENV, str(tmp_path / "no-zoo"))  # the committed models are not these tiny ones
     p = copy.deepcopy(harness.load_protocol())
     p["train"]["planner_steps"] = {"default": 4}
     p["evaluate"].update(episodes=2, num_envs=2, baseline_checkpoints=2, baseline_checkpoint_spacing=2)

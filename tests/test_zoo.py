@@ -10,7 +10,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_tdp.checkpoint import load_checkpoint
 from torchrl_tdp.loading import load_planner
-from torchrl_tdp.zoo import ZOO, check_zoo, read_manifest
+from torchrl_tdp.zoo import check_zoo, default_zoo, read_manifest
 
 RECORDED = Path(__file__).with_name("zoo_decisions.json")  # python tests/test_zoo.py rewrites it
 
@@ -20,10 +20,10 @@ def zoo_decision(name: str) -> list[float]:
     built) on the mean observation of its data (the observation normalizer's ``loc``). One
     candidate: with more, a near tie of their values could flip the choice with the last bits of
     the arithmetic (thread count, CPU model)."""
-    entry = read_manifest(ZOO)["models"][name]
+    entry = read_manifest()["models"][name]
     kind = {"cpu_dd": ("dd", {})}.get(entry["profile"], ("tdp", {"num_candidates": 1, "top_m": 1}))
-    unclipped = Unbounded(shape=(load_checkpoint(ZOO / entry["file"])["action_dim"],))
-    planner = load_planner(ZOO / entry["file"], kind[0], action_spec=unclipped, **kind[1])
+    unclipped = Unbounded(shape=(load_checkpoint(default_zoo() / entry["file"])["action_dim"],))
+    planner = load_planner(default_zoo() / entry["file"], kind[0], action_spec=unclipped, **kind[1])
     obs = planner.obs_normalizer.loc.float().unsqueeze(0)
     td = TensorDict({"observation": obs, "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1])
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
@@ -31,13 +31,13 @@ def zoo_decision(name: str) -> list[float]:
 
 
 def test_the_committed_zoo_matches_its_manifest():
-    assert check_zoo(ZOO) == []
+    assert check_zoo() == []
 
 
-@pytest.mark.parametrize("name", sorted(read_manifest(ZOO)["models"]))
+@pytest.mark.parametrize("name", sorted(read_manifest()["models"]))
 def test_each_zoo_model_is_the_one_its_manifest_describes(name):
-    entry = read_manifest(ZOO)["models"][name]
-    bundle = load_checkpoint(ZOO / entry["file"])
+    entry = read_manifest()["models"][name]
+    bundle = load_checkpoint(default_zoo() / entry["file"])
     assert bundle["step"] == entry["steps"] and bundle["dataset_id"] == entry["dataset_id"]
     assert bundle["dataset_fingerprint"] == entry["dataset_fingerprint"]
     assert bundle["config"]["seed"] == entry["seed"] and bundle["config"]["task"]["name"] == entry["task"]
@@ -61,8 +61,8 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from plan_fidelity import fidelity
 
-    entry = read_manifest(ZOO)["models"]["hopper_medium-cpu_dd-s0"]
-    row = fidelity(str(ZOO / entry["file"]), "dd", interval=2, episodes=1, seed=0, max_steps=4)
+    entry = read_manifest()["models"]["hopper_medium-cpu_dd-s0"]
+    row = fidelity(str(default_zoo() / entry["file"]), "dd", interval=2, episodes=1, seed=0, max_steps=4)
     assert row["steps"] == sum(row["episode_lengths"]) <= 4
     assert row["first_state_rms_all"] < 1e-5  # the plan acted on, not the one carried into the step
     assert row["fresh"]["steps"] == 2 and row["carried"]["steps"] == row["steps"] - 2  # replans at steps 0 and 2
@@ -88,7 +88,7 @@ def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():
         planner(td)
 
 
-@pytest.mark.parametrize("name", sorted(read_manifest(ZOO)["models"]))
+@pytest.mark.parametrize("name", sorted(read_manifest()["models"]))
 def test_each_zoo_model_decides_as_recorded(name):
     """The checkpoint migration and the planners leave every zoo model's decision as it was."""
     torch.testing.assert_close(torch.tensor(zoo_decision(name)), torch.tensor(json.loads(RECORDED.read_text())[name]),
@@ -96,5 +96,15 @@ def test_each_zoo_model_decides_as_recorded(name):
 
 
 if __name__ == "__main__":
-    RECORDED.write_text(json.dumps({name: zoo_decision(name) for name in sorted(read_manifest(ZOO)["models"])},
+    RECORDED.write_text(json.dumps({name: zoo_decision(name) for name in sorted(read_manifest()["models"])},
                                    indent=1) + "\n")
+
+
+def test_the_zoo_folder_comes_from_the_environment_and_a_missing_one_says_so(tmp_path, monkeypatch):
+    from torchrl_tdp.zoo import ZOO_ENV, zoo_checkpoint, zoo_planner
+
+    monkeypatch.setenv(ZOO_ENV, str(tmp_path))
+    assert default_zoo() == tmp_path
+    for call in (lambda: zoo_checkpoint("hopper_medium-cpu-s0"), lambda: zoo_planner("hopper_medium-cpu-s0")):
+        with pytest.raises(FileNotFoundError, match=f"no zoo at {tmp_path}.*set {ZOO_ENV}"):
+            call()

@@ -57,22 +57,25 @@ def evaluate_model(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the cell's, else 0)")
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--zoo", type=Path, default=None, help="another zoo folder (default: the repository's zoo/)")
+    parser.add_argument("--zoo", type=Path, default=None, help="the zoo folder (default: $TORCHRL_TDP_ZOO, else the checkout's zoo/)")
     args = parser.parse_args(argv)
     import torch
 
     from torchrl_tdp.envs import close_env, env_from_spec, make_env
     from torchrl_tdp.evaluation import evaluate_planner
     from torchrl_tdp.loading import load_planner
-    from torchrl_tdp.zoo import ZOO, planner_overrides, zoo_cell, zoo_checkpoint
+    from torchrl_tdp.zoo import planner_overrides, zoo_cell, zoo_checkpoint
 
-    zoo_dir = args.zoo or ZOO
+    zoo_dir = args.zoo
     path = Path(args.model)
     planner_name, overrides = args.planner, list(args.set)
     if not path.is_file():
-        path = zoo_checkpoint(args.model, zoo_dir)
-        if args.cell:
-            cell = zoo_cell(args.model, args.cell, zoo_dir)
+        try:
+            path = zoo_checkpoint(args.model, zoo_dir)
+            cell = zoo_cell(args.model, args.cell, zoo_dir) if args.cell else None
+        except (FileNotFoundError, KeyError) as err:
+            parser.error(err.args[0])
+        if cell is not None:
             planner_name = cell["planner"]
             overrides = [*cell["overrides"], *overrides]
             args.seed = cell["seed"] if args.seed is None else args.seed

@@ -12,13 +12,27 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 from torchrl_tdp.checkpoint import Checkpoint, content_digest, load_checkpoint, save_checkpoint
 from torchrl_tdp.files import write_json_atomic
 
-ZOO = Path(__file__).resolve().parents[1] / "zoo"
+ZOO_ENV = "TORCHRL_TDP_ZOO"
+CHECKOUT_ZOO = Path(__file__).resolve().parents[1] / "zoo"
+
+
+def default_zoo() -> Path:
+    """The zoo folder: ``$TORCHRL_TDP_ZOO``, else a checkout's ``zoo/`` (an installed wheel does not
+    carry the zoo's models: point the variable at a checkout's ``zoo/``).
+
+    Examples:
+        >>> from torchrl_tdp.zoo import default_zoo
+        >>> (default_zoo() / "manifest.json").is_file()
+        True
+    """
+    return Path(os.environ.get(ZOO_ENV) or CHECKOUT_ZOO)
 MANIFEST = "manifest.json"
 TRAINING_ONLY = ("ema", "ema_state", "optimizer", "rng_state", "rng_states", "cuda_rng_state", "logger")
 
@@ -57,7 +71,7 @@ def slim_bundle(bundle: dict[str, Any]) -> dict[str, Any]:
     return slim
 
 
-def read_manifest(zoo_dir: Path = ZOO) -> dict[str, Any]:
+def read_manifest(zoo_dir: Path | None = None) -> dict[str, Any]:
     """The zoo's ``manifest.json`` (``{"models": {name: entry}}``; no models if there is none).
 
     Examples:
@@ -66,15 +80,32 @@ def read_manifest(zoo_dir: Path = ZOO) -> dict[str, Any]:
         >>> entry["profile"], entry["steps"], entry["dataset_id"]
         ('cpu', 40000, 'minari:tdp/hopper/medium-v0')
     """
-    path = Path(zoo_dir) / MANIFEST
+    path = _folder(zoo_dir) / MANIFEST
     return json.loads(path.read_text()) if path.exists() else {"models": {}}
+
+
+def _folder(zoo_dir: Path | None) -> Path:
+    return Path(zoo_dir) if zoo_dir is not None else default_zoo()
+
+
+def _entry(name: str, zoo_dir: Path | None) -> tuple[Path, dict[str, Any]]:
+    """(the zoo folder, model ``name``'s manifest entry), or an error saying where the zoo was looked for."""
+    folder = _folder(zoo_dir)
+    if not (folder / MANIFEST).is_file():
+        raise FileNotFoundError(
+            f"no zoo at {folder} (no {MANIFEST}): an installed wheel does not carry the zoo's models; set "
+            f"{ZOO_ENV} to a checkout's zoo/ folder (git clone the repository), or pass zoo_dir (tdp-evaluate --zoo)")
+    models = read_manifest(folder)["models"]
+    if name not in models:
+        raise KeyError(f"no model {name!r} in the zoo at {folder}: it has {sorted(models)}")
+    return folder, models[name]
 
 
 def _write_manifest(zoo_dir: Path, manifest: dict) -> None:
     write_json_atomic(Path(zoo_dir) / MANIFEST, manifest, sort_keys=True)
 
 
-def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir: Path = ZOO) -> dict[str, Any]:
+def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir: Path | None = None) -> dict[str, Any]:
     """Slim ``checkpoint`` into ``<zoo_dir>/<name>.pt`` and record it (with ``info``, e.g. the
     task and the scores it produced) in the manifest; returns the entry.
 
@@ -86,7 +117,7 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
         >>> entry["file"], entry["steps"], check_zoo(folder)
         ('my-model.pt', 40000, [])
     """
-    zoo_dir = Path(zoo_dir)
+    zoo_dir = _folder(zoo_dir)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     bundle = load_checkpoint(checkpoint)
     trained = Checkpoint.from_bundle(bundle)
@@ -109,7 +140,7 @@ def add_to_zoo(checkpoint: str | Path, name: str, info: dict[str, Any], zoo_dir:
     return entry
 
 
-def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
+def check_zoo(zoo_dir: Path | None = None) -> list[str]:
     """Every way the zoo's files disagree with its manifest (empty when they agree).
 
     Examples:
@@ -117,7 +148,7 @@ def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
         >>> check_zoo()                                         # the repository's zoo agrees with its manifest
         []
     """
-    zoo_dir = Path(zoo_dir)
+    zoo_dir = _folder(zoo_dir)
     manifest = read_manifest(zoo_dir)
     problems = []
     listed = set()
@@ -136,7 +167,7 @@ def check_zoo(zoo_dir: Path = ZOO) -> list[str]:
     return problems
 
 
-def zoo_cell(name: str, cell: str, zoo_dir: Path = ZOO) -> dict[str, Any]:
+def zoo_cell(name: str, cell: str, zoo_dir: Path | None = None) -> dict[str, Any]:
     """The manifest's record of zoo model ``name``'s evaluation ``cell`` (e.g. ``"tdp"``): its
     ``planner``, ``overrides`` (``planners.<planner>.<key>=<value>``, e.g. the calibrated
     threshold), evaluation ``seed``, ``episodes`` and ``score_mean`` / ``score_se``.
@@ -147,10 +178,7 @@ def zoo_cell(name: str, cell: str, zoo_dir: Path = ZOO) -> dict[str, Any]:
         >>> cell["planner"], cell["episodes"], cell["overrides"][0].split("=")[0]
         ('tdp', 15, 'planners.tdp.threshold')
     """
-    models = read_manifest(zoo_dir)["models"]
-    if name not in models:
-        raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(models)}")
-    cells = models[name].get("scores", {})
+    cells = _entry(name, zoo_dir)[1].get("scores", {})
     if cell not in cells:
         raise KeyError(f"zoo model {name} has no cell {cell!r}: it has {sorted(cells)}")
     return cells[cell]
@@ -184,7 +212,7 @@ def planner_overrides(overrides: list[str], planner: str) -> dict[str, Any]:
     return out
 
 
-def zoo_planner(name: str, cell: str = "tdp", zoo_dir: Path = ZOO, **overrides: Any):
+def zoo_planner(name: str, cell: str = "tdp", zoo_dir: Path | None = None, **overrides: Any):
     """Zoo model ``name``'s planner with the settings its evaluation ``cell`` ran with (the
     cell's planner and overrides, e.g. Table 1's ``tdp`` with its calibrated threshold), then
     ``overrides``; a ready :class:`~torchrl_tdp.planners.DiffusionPlannerBase` (see
@@ -203,7 +231,7 @@ def zoo_planner(name: str, cell: str = "tdp", zoo_dir: Path = ZOO, **overrides: 
     return load_planner(zoo_checkpoint(name, zoo_dir), record["planner"], **settings)
 
 
-def zoo_checkpoint(name: str, zoo_dir: Path = ZOO) -> Path:
+def zoo_checkpoint(name: str, zoo_dir: Path | None = None) -> Path:
     """The path of zoo model ``name``, after checking it against its manifest entry.
 
     Examples:
@@ -211,11 +239,8 @@ def zoo_checkpoint(name: str, zoo_dir: Path = ZOO) -> Path:
         >>> zoo_checkpoint("hopper_medium-cpu-s0").name
         'hopper_medium-cpu-s0.pt'
     """
-    manifest = read_manifest(zoo_dir)
-    if name not in manifest["models"]:
-        raise KeyError(f"no model {name!r} in the zoo at {zoo_dir}: it has {sorted(manifest['models'])}")
-    entry = manifest["models"][name]
-    path = Path(zoo_dir) / entry["file"]
+    folder, entry = _entry(name, zoo_dir)
+    path = folder / entry["file"]
     if not path.is_file() or file_sha256(path) != entry["sha256"]:
         raise ValueError(f"zoo model {name} ({path}) is missing or does not match the manifest's sha256")
     return path

@@ -647,9 +647,8 @@ def pool(cells: list[Cell]) -> dict[tuple[str, str], Pooled]:
 
 def zoo_model(name: str, zoo_dir: Path | None = None) -> tuple[Path, int] | None:
     """The zoo's checkpoint of model ``name`` and the steps it was trained for, or None."""
-    from torchrl_tdp.zoo import ZOO, read_manifest, zoo_checkpoint
+    from torchrl_tdp.zoo import read_manifest, zoo_checkpoint
 
-    zoo_dir = zoo_dir or ZOO
     entry = read_manifest(zoo_dir)["models"].get(name)
     return None if entry is None else (zoo_checkpoint(name, zoo_dir), entry["steps"])
 
@@ -657,7 +656,7 @@ def zoo_model(name: str, zoo_dir: Path | None = None) -> tuple[Path, int] | None
 def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
     """Add every model that produced a finished planner cell to the zoo, with the scores of its
     cells; returns the names added or refreshed."""
-    from torchrl_tdp.zoo import ZOO, add_to_zoo
+    from torchrl_tdp.zoo import add_to_zoo
 
     scores: dict[Path, dict[str, dict]] = {}
     for table in TABLES:
@@ -683,6 +682,6 @@ def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
             source = zoo if zoo_steps == steps.pop() else None
         if source is None:
             raise FileNotFoundError(f"the model behind the cells of {run_dir.name} is neither in {run_dir} nor in the zoo")
-        add_to_zoo(source, run_dir.name, {"scores": cell_scores}, zoo_dir or ZOO)
+        add_to_zoo(source, run_dir.name, {"scores": cell_scores}, zoo_dir)
         added.append(run_dir.name)
     return added

@@ -14,8 +14,9 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 
 setup: $(VENV)/.installed
 
+# pytest-xdist: one worker per core (-n auto)
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto
 
 # the wheel with its core dependencies only, in a fresh venv: tdp-evaluate runs, tdp-generate names its extras
 core-install:

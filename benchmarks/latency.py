@@ -98,6 +98,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threshold", type=float, default=None, help="TDP value-criterion threshold (default: config)")
     parser.add_argument("--rollout-episodes", type=int, default=2, help="episodes for TDP's average with replans")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="steps per rollout episode (default: the dataset's evaluation episode length)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latency.json")
@@ -165,8 +167,8 @@ def main(argv=None) -> dict:
     results["diffuser_interval"] = mean_sequence_time(planners["diffuser_interval"], n, 4 * planners["diffuser_interval"].replan_interval)
 
     # TDP's average decision including replans, from real rollouts of the evaluation env
-    env = make_eval_env(trained, num_envs=n, primer_from=tdp)
-    max_steps = trained.trained_on.eval_env_spec.get("max_episode_steps") or 1000
+    max_steps = args.max_steps or trained.trained_on.eval_env_spec.get("max_episode_steps") or 1000
+    env = make_eval_env(trained, num_envs=n, primer_from=tdp, max_steps=max_steps)
     rollout = evaluate_planner(env, tdp, args.rollout_episodes, max_steps)
     close_env(env)
     replan_interval = rollout["replan_interval"]

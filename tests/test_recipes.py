@@ -264,8 +264,9 @@ def test_quick_evaluation_during_training_leaves_the_training_as_it_was(maze_dat
                                         "train.eval_every=2", "train.eval_episodes=1", "evaluate.max_steps=6"))
     assert "[train] step 2: TDP return" in capsys.readouterr().out  # between training steps 2 and 3
     plain = train_recipe.train(config(tmp_path / "plain", "train.steps=4", "train.checkpoint_every=2"))
+    checked_models = load_checkpoint(checked)["models"]
     for key, value in load_checkpoint(plain)["models"].items():  # its episodes' seeding is not the training's
-        torch.testing.assert_close(load_checkpoint(checked)["models"][key], value)
+        torch.testing.assert_close(checked_models[key], value)
 
 
 def test_diverged_run_stops_and_keeps_the_last_good_checkpoint(maze_data, tmp_path):

@@ -54,17 +54,21 @@ def plot(path: Path, series: dict[str, dict[str, list[tuple[int, float]]]]) -> P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(series), figsize=(4.0 * len(series), 3.4), squeeze=False)
+    labels = list(dict.fromkeys(label for by_run in series.values() for label in by_run))
+    colors = {label: f"C{i}" for i, label in enumerate(labels)}  # a run keeps its colour in every panel
+    fig, axes = plt.subplots(1, len(series), figsize=(4.0 * len(series), 3.6), squeeze=False)
     for ax, (key, by_run) in zip(axes[0], series.items()):
         for label, points in by_run.items():
             steps, values = zip(*points)
-            ax.plot(steps, values, marker="o" if len(points) < 30 else None, markersize=3, label=label)
+            ax.plot(steps, values, marker="o" if len(points) < 30 else None, markersize=3, label=label,
+                    color=colors[label])
         ax.set_title(key)
         ax.set_xlabel("training steps")
         ax.grid(alpha=0.3)
-        if by_run:
-            ax.legend(fontsize=8)
-    fig.tight_layout()
+    handles = [plt.Line2D([], [], color=colors[label], label=label) for label in labels]
+    if handles:  # one legend under the panels, where it hides no point
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.1 if handles else 0, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -1,6 +1,8 @@
 """Per-decision latency of every planner on one model and one batch, in one process.
 
     python benchmarks/latency.py --checkpoint runs/pointmaze_umaze-cpu/checkpoint.pt
+    python benchmarks/latency.py --checkpoint zoo/hopper_medium-cpu-s0.pt --envs 1 4 16 64 --threshold 3.41 \
+        --out benchmarks/results/latency_sweep/hopper_medium.json    # a sweep: table and plot of decisions/s
 
 For each planner: the median wall time of a decision over ``--repeats`` (after warm-up), on a
 batch of ``--envs`` observations, and decisions/s. Also one guided denoising step on the same
@@ -93,7 +95,8 @@ def observations(planner, n: int, init: bool, state=None) -> TensorDict:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True)
-    parser.add_argument("--envs", type=int, default=1, help="observations planned together (batch of envs)")
+    parser.add_argument("--envs", type=int, nargs="+", default=[1],
+                        help="observations planned together (batch of envs); several: a sweep, plotted")
     parser.add_argument("--candidates", type=int, default=None, help="M (default: the checkpoint's config)")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threshold", type=float, default=None, help="TDP value-criterion threshold (default: config)")
@@ -105,6 +108,59 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latency.json")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    sweep = [measure(args, n) for n in args.envs]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if len(sweep) == 1:
+        args.out.write_text(json.dumps(sweep[0], indent=2))
+        return sweep[0]
+    out = {"sweep": sweep}
+    args.out.write_text(json.dumps(out, indent=2))
+    print(sweep_table(sweep))
+    print(f"[latency] {args.out}, {plot_sweep(sweep, args.out.with_suffix('.png'))}")
+    return out
+
+
+def sweep_table(sweep: list[dict]) -> str:
+    """One row per batch size: TDP's refinement and TDP with its replans against Diffuser, both in
+    decisions/s ratios, TDP's decisions/s and the refinement's cost in guided denoising steps."""
+    rows = ["| envs | refinement vs Diffuser | TDP with its replans vs Diffuser | decisions/s (TDP with replans) "
+            "| refinement / one guided step |", "|---|---|---|---|---|"]
+    for point in sweep:
+        lat, n = point["latency_s"], point["envs"]
+        rows.append(f"| {n} | {lat['diffuser'] / lat['tdp_refinement']:.1f}x | {lat['diffuser'] / lat['tdp_average']:.1f}x "
+                    f"| {n / lat['tdp_average']:.1f} | {lat['tdp_refinement'] / lat['guided_step']:.2f} |")
+    return "\n".join(rows)
+
+
+def plot_sweep(sweep: list[dict], path: Path) -> Path:
+    """Decisions/s against the number of envs (log-log): TDP with its replans, its refinement, Diffuser."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = [p["envs"] for p in sweep]
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    for key, label in (("tdp_average", "TDP with its replans (rollouts)"), ("tdp_refinement", "TDP refinement"),
+                       ("diffuser", "Diffuser")):
+        ax.plot(envs, [n / p["latency_s"][key] for n, p in zip(envs, sweep)], marker="o", label=label)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("envs (observations per call)")
+    ax.set_ylabel("decisions/s")
+    first = sweep[0]
+    ax.set_title(f"M={first['candidates']}, K={first['num_steps']}, {first['threads']} threads, {first['device']}",
+                 fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def measure(args: argparse.Namespace, n: int) -> dict:
+    """Every timing of the module docstring on a batch of ``n`` observations; the JSON of one run."""
     torch.manual_seed(0)
     device = resolve_device(args.device)
     trained, models, obs_norm, act_norm = load_trained(args.checkpoint)
@@ -122,7 +178,6 @@ def main(argv=None) -> dict:
         if name == "diffuser_interval":  # 8, or the whole plan of a shorter one
             extra = {"replan_interval": min(options["replan_interval"], covered)}
         planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
-    n = args.envs
     results = {}
 
     # one guided denoising step on the same batch of N * M plans
@@ -200,8 +255,6 @@ def main(argv=None) -> dict:
            "candidates": m, "envs": n, "threads": args.threads, "device": str(device), "repeats": args.repeats,
            "threshold": threshold,
            "latency_s": results, "summary": summary}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2))
     return out
 
 

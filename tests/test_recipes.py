@@ -468,6 +468,17 @@ def test_gpu_check_script_smoke_runs_on_the_cpu(maze_data, tmp_path):
     table = (out / "table.md").read_text()
     for row in ("| tdp_average |", "| diffuser |", "| decision_diffuser |", "| diffuser_k20 |"):
         assert row in table
+    # a sweep over batch sizes on the model it trained: one point per size, its table and plot
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import latency
+
+    sweep = latency.main(["--checkpoint", str(out / "paper" / "checkpoint.pt"), "--envs", "1", "2", "--repeats", "1",
+                          "--rollout-episodes", "1", "--max-steps", "3", "--threads", "1", "--device", "cpu",
+                          "--out", str(tmp_path / "sweep.json")])["sweep"]
+    assert [point["envs"] for point in sweep] == [1, 2]
+    assert all(point["latency_s"]["tdp_average"] > 0 for point in sweep)
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+    assert latency.sweep_table(sweep).count("\n") == 3  # header, rule, two rows
 
 
 def test_paired_difference_pairs_the_shared_first_episodes():

@@ -612,3 +612,14 @@ def test_planner_settings_loading_would_refuse_are_refused_before_any_data(tmp_p
     with pytest.raises(ValueError, match=f"config planners.{planner} is invalid for this run"):
         train_recipe.train(cfg)
     assert not (Path(cfg.run_dir) / "checkpoint.pt").exists()
+
+
+def test_the_decision_profile_splits_a_refinement_into_its_stages():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import profile_decision
+
+    out = profile_decision.main(["--decisions", "2", "--candidates", "4"])
+    whole = out["whole decision (planner forward)"]
+    stages = out["guided step (reverse_step)"] + out["value call on the finished plans (_values)"]
+    assert 0 < stages < whole and out["rest of the decision"] == pytest.approx(whole - stages)
+    assert 0 < out["  of which the guide's value and gradient"] < out["guided step (reverse_step)"]

@@ -95,11 +95,6 @@ def test_each_zoo_model_decides_as_recorded(name):
                                atol=1e-3, rtol=0)
 
 
-if __name__ == "__main__":
-    RECORDED.write_text(json.dumps({name: zoo_decision(name) for name in sorted(read_manifest()["models"])},
-                                   indent=1) + "\n")
-
-
 def test_the_zoo_folder_comes_from_the_environment_and_a_missing_one_says_so(tmp_path, monkeypatch):
     from torchrl_tdp.zoo import ZOO_ENV, zoo_checkpoint, zoo_planner
 
@@ -108,3 +103,8 @@ def test_the_zoo_folder_comes_from_the_environment_and_a_missing_one_says_so(tmp
     for call in (lambda: zoo_checkpoint("hopper_medium-cpu-s0"), lambda: zoo_planner("hopper_medium-cpu-s0")):
         with pytest.raises(FileNotFoundError, match=f"no zoo at {tmp_path}.*set {ZOO_ENV}"):
             call()
+
+
+if __name__ == "__main__":
+    RECORDED.write_text(json.dumps({name: zoo_decision(name) for name in sorted(read_manifest()["models"])},
+                                   indent=1) + "\n")

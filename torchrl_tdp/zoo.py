@@ -21,6 +21,8 @@ from torchrl_tdp.files import write_json_atomic
 
 ZOO_ENV = "TORCHRL_TDP_ZOO"
 CHECKOUT_ZOO = Path(__file__).resolve().parents[1] / "zoo"
+MANIFEST = "manifest.json"
+TRAINING_ONLY = ("ema", "ema_state", "optimizer", "rng_state", "rng_states", "cuda_rng_state", "logger")
 
 
 def default_zoo() -> Path:
@@ -33,8 +35,6 @@ def default_zoo() -> Path:
         True
     """
     return Path(os.environ.get(ZOO_ENV) or CHECKOUT_ZOO)
-MANIFEST = "manifest.json"
-TRAINING_ONLY = ("ema", "ema_state", "optimizer", "rng_state", "rng_states", "cuda_rng_state", "logger")
 
 
 def file_sha256(path: Path) -> str:

@@ -3,6 +3,7 @@ planners' datasets, with torchrl modules and a torchrl replay buffer."""
 from __future__ import annotations
 
 import math
+
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict

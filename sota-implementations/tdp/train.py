@@ -167,8 +167,17 @@ class _Run:
         self.step, self.logger_state, self.init_record = 0, None, None
 
     def _check_compatible(self, checkpoint: Checkpoint, path: Path) -> None:
-        _check_compatible(self.cfg, checkpoint, path, self.data.dataset_id, self.fingerprint, self.dataset.obs_dim,
-                          self.dataset.action_dim)
+        """Refuse a checkpoint this run cannot continue: other sizes, model config or (unless
+        ``train.allow_other_dataset``) dataset."""
+        dataset_id, expected = self.data.dataset_id, model_config(self.cfg)
+        checkpoint.check_dimensions(self.dataset.obs_dim, self.dataset.action_dim, f"dataset {dataset_id}")
+        if checkpoint.model_config != expected:
+            raise ValueError(
+                f"checkpoint {path} was trained with model config {checkpoint.model_config}, "
+                f"not {expected}: resume into another run_dir (or train.resume=false), or start "
+                "(train.init_from) from a checkpoint of this profile"
+            )
+        checkpoint.check_dataset(path, dataset_id, self.fingerprint, self.cfg.train.allow_other_dataset)
 
     def resume(self) -> None:
         """Weights, EMA, optimizer (at this run's lr / weight decay), RNG, logger and step of the checkpoint."""
@@ -241,20 +250,6 @@ class _Run:
                 "init_from": self.init_record,
             },
         ).save(self.ckpt_path)
-
-
-def _check_compatible(cfg: DictConfig, checkpoint: Checkpoint, path: Path, dataset_id: str, fingerprint: str,
-                      obs_dim: int, action_dim: int) -> None:
-    """Refuse a checkpoint this run cannot continue: other sizes, model config or (unless
-    ``train.allow_other_dataset``) dataset."""
-    checkpoint.check_dimensions(obs_dim, action_dim, f"dataset {dataset_id}")
-    if checkpoint.model_config != model_config(cfg):
-        raise ValueError(
-            f"checkpoint {path} was trained with model config {checkpoint.model_config}, "
-            f"not {model_config(cfg)}: resume into another run_dir (or train.resume=false), or start "
-            "(train.init_from) from a checkpoint of this profile"
-        )
-    checkpoint.check_dataset(path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
 
 
 def quick_evaluation(cfg: DictConfig, ckpt_path: Path | None, logger, step: int) -> None:

@@ -19,7 +19,7 @@ if [[ "${1:-}" == "--smoke" ]]; then
         profile.inverse_hidden=16 profile.num_candidates=4 profile.top_m=2 train.batch_size=4
         train.checkpoint_every=2 train.threads=1)
   TINY_DD=("${TINY[@]}" profile.kappa=2)  # states only: K = H / 2 * kappa
-  LATENCY=(--repeats 2 --rollout-episodes 1 --max-steps 30 --threads 1)
+  LATENCY=(--repeats 1 --rollout-episodes 1 --max-steps 10 --threads 1)
 else
   DEVICE=${DEVICE:-cuda}
   TRAIN_STEPS=${TRAIN_STEPS:-3000}

@@ -1,7 +1,16 @@
-import pytest
-import torch
+import os
 
-from torchrl_tdp.data.generate import generate_pointmaze
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # before torch: also the default of every subprocess a test starts
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from torchrl_tdp.data.generate import generate_pointmaze  # noqa: E402
+
+# One intra-op thread per test process: the models are tiny, and the suite runs one process per
+# core (pytest -n auto), so more threads only contend (a 60-step Hopper rollout: 43 s at two threads
+# beside two busy processes, 6 s at one).
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
 """The torchrl offline-RL baselines recipe (sota-implementations/baselines) on tiny Hopper data."""
+import functools
 import importlib.util
 import json
 import math
@@ -30,7 +31,32 @@ def _cfg(*overrides):
         return compose("baselines", overrides=list(overrides))
 
 
+@functools.cache
+def _recipe():
+    """The recipe's ``train.py``, importing its own ``utils`` (the TDP recipe's is ``utils`` in this process)."""
+    previous, path = sys.modules.pop("utils", None), list(sys.path)
+    sys.modules["utils"] = _utils()
+    try:
+        spec = importlib.util.spec_from_file_location("baselines_train", RECIPE / "train.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.modules.pop("utils")
+        if previous is not None:
+            sys.modules["utils"] = previous
+        sys.path[:] = path
+    return module
+
+
 def _run(tmp_path, algo, *overrides):
+    """Train (and evaluate) ``algo`` in this process, as ``train.py algo=... <overrides>`` would."""
+    run_dir = tmp_path / algo
+    _recipe().train(_cfg(f"algo={algo}", f"run_dir={run_dir}", *TINY, *overrides))
+    return run_dir
+
+
+def _run_script(tmp_path, algo, *overrides):
+    """``train.py`` as a command: the hydra entry point itself."""
     run_dir = tmp_path / algo
     subprocess.run([sys.executable, str(RECIPE / "train.py"), f"algo={algo}", f"run_dir={run_dir}", *TINY, *overrides],
                    check=True, cwd=ROOT, capture_output=True)
@@ -76,19 +102,17 @@ def test_a_learning_curve_is_logged_without_changing_the_training(hopper_data, t
 
 
 def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config_or_dataset(hopper_data, tmp_path):
-    run_dir = _run(tmp_path, "bc", "train.steps=10")
+    run_dir = _run_script(tmp_path, "bc", "train.steps=10")
     _run(tmp_path, "bc", "train.steps=20")
     assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["step"] == 20
     steps = [int(line.split(",")[0]) for line in (next(run_dir.glob("csv/*/scalars/train/loss_bc.csv"))).read_text().split()]
     assert steps == [5, 10, 15, 20]  # resumed at 10: no step was trained twice
-    with pytest.raises(subprocess.CalledProcessError) as err:
+    with pytest.raises(ValueError, match="was trained with algo"):
         _run(tmp_path, "bc", "train.steps=30", "algo.actor_lr=1e-2")
-    assert b"was trained with algo" in err.value.stderr
     from torchrl_tdp.data.locomotion import generate_locomotion
     generate_locomotion("hopper", "medium", 300, seed=3, dataset_id="tdp/hopper/medium-other-v0", progress=False)
-    with pytest.raises(subprocess.CalledProcessError) as err:
+    with pytest.raises(ValueError, match="was trained on minari:tdp/hopper/medium-v0"):
         _run(tmp_path, "bc", "train.steps=30", "dataset.spec=minari:tdp/hopper/medium-other-v0")
-    assert b"was trained on minari:tdp/hopper/medium-v0" in err.value.stderr
 
 
 def test_the_score_averages_the_last_checkpoints_actors(hopper_data, tmp_path):
@@ -107,9 +131,8 @@ def test_the_score_averages_the_last_checkpoints_actors(hopper_data, tmp_path):
 
 def test_a_finished_run_without_the_averaged_actors_is_refused(hopper_data, tmp_path):
     _run(tmp_path, "bc", "train.steps=12", "evaluate.checkpoints=1")
-    with pytest.raises(subprocess.CalledProcessError) as err:
+    with pytest.raises(ValueError, match=r"lacks the actors of steps \[6, 9\]"):
         _run(tmp_path, "bc", "train.steps=12", "evaluate.checkpoints=3")
-    assert b"lacks the actors of steps [6, 9]" in err.value.stderr
 
 
 def _built(*overrides):

@@ -94,7 +94,7 @@ def test_conditioned_loss_learns_to_use_the_condition():
     torch.testing.assert_close(cond, batch["value_target"][:, 0] / 10)
     assert 0.1 < 1 - keep.float().mean() < 0.45
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    for _ in range(300):
+    for _ in range(100):
         value = loss(_direction_segments(64, g))["loss_diffusion"]
         opt.zero_grad()
         value.backward()

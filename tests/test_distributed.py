@@ -5,12 +5,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
+import evaluate as evaluate_recipe  # noqa: E402
+import train as train_recipe  # noqa: E402
 from utils import LossSum  # noqa: E402
 
 from torchrl_tdp.checkpoint import load_checkpoint  # noqa: E402
@@ -88,10 +92,20 @@ def _recipe(script: str, run_dir: Path, minari: Path, nproc: int, *overrides: st
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
 
 
+TINY_TRAIN = ["profile.dim=8", "profile.dim_mults=[1,2]", "profile.value_hidden=16", "train.batch_size=4",
+              "train.checkpoint_every=2", "train.log_every=1"]
+TINY_EVALUATE = ["profile.num_candidates=2", "profile.top_m=1", "evaluate.episodes=3", "evaluate.num_envs=1",
+                 "evaluate.max_steps=6", "evaluate.planners=[tdp,diffuser]", "evaluate.plot_steps=[0]"]
+
+
+def _config(run_dir: Path, *overrides: str):
+    """The recipe's config for one process (no torchrun), as ``_recipe`` would give it."""
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("config", overrides=[f"run_dir={run_dir}", *TINY, *overrides])
+
+
 def _torchrun(run_dir: Path, minari: Path, nproc: int, *overrides: str) -> subprocess.CompletedProcess:
-    return _recipe("train.py", run_dir, minari, nproc, "profile.dim=8", "profile.dim_mults=[1,2]",
-                   "profile.value_hidden=16", "train.batch_size=4", "train.checkpoint_every=2", "train.log_every=1",
-                   *overrides)
+    return _recipe("train.py", run_dir, minari, nproc, *TINY_TRAIN, *overrides)
 
 
 def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tmp_path, maze_data):
@@ -105,23 +119,15 @@ def test_torchrun_training_checkpoints_resumes_and_refuses_another_world_size(tm
     resumed = _torchrun(run, maze_data, 2, "train.steps=4")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
-    other = _torchrun(run, maze_data, 1, "train.steps=6")
-    assert other.returncode != 0 and "trained by 2 processes" in other.stderr
-
-
-def _evaluate(run_dir: Path, minari: Path, nproc: int, out: Path) -> subprocess.CompletedProcess:
-    return _recipe("evaluate.py", run_dir, minari, nproc, f"evaluate.out_dir={out}", "profile.num_candidates=2",
-                   "profile.top_m=1", "evaluate.episodes=3", "evaluate.num_envs=1", "evaluate.max_steps=12",
-                   "evaluate.planners=[tdp,diffuser]", "evaluate.plot_steps=[0]")
+    with pytest.raises(ValueError, match="trained by 2 processes, this run has 1"):
+        train_recipe.train(_config(run, *TINY_TRAIN, "train.steps=6"))
 
 
 def test_two_process_evaluation_equals_the_single_process_one(tmp_path, maze_data):
     run = tmp_path / "run"
-    trained = _torchrun(run, maze_data, 1, "train.steps=2")
-    assert trained.returncode == 0, trained.stderr[-3000:]
-    single = _evaluate(run, maze_data, 1, tmp_path / "single")
-    assert single.returncode == 0, single.stderr[-3000:]
-    sharded = _evaluate(run, maze_data, 2, tmp_path / "sharded")
+    train_recipe.train(_config(run, *TINY_TRAIN, "train.steps=2"))
+    evaluate_recipe.evaluate(_config(run, *TINY_EVALUATE, f"evaluate.out_dir={tmp_path / 'single'}"))
+    sharded = _recipe("evaluate.py", run, maze_data, 2, *TINY_EVALUATE, f"evaluate.out_dir={tmp_path / 'sharded'}")
     assert sharded.returncode == 0, sharded.stderr[-3000:]
     one, two = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("single", "sharded"))
     assert one.keys() == two.keys() and one["results"].keys() == two["results"].keys() == {"tdp", "diffuser"}

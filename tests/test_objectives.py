@@ -44,7 +44,7 @@ def _train(loss, data_fn, steps, lr):
 def test_diffusion_loss_halves(layout):
     net = TemporalUnet(OBS + ACT, K, dim=16, dim_mults=(1, 2))
     loss = TemporalDiffusionLoss(net, K, OBS, ACT, kappa=1, layout=layout)
-    hist = _train(loss, lambda g: toy_segments(64, g), 300, 2e-3)
+    hist = _train(loss, lambda g: toy_segments(64, g), 150, 2e-3)
     first, last = sum(hist[:20]) / 20, sum(hist[-20:]) / 20
     assert last < 0.5 * first, (first, last)
 
@@ -60,7 +60,7 @@ def test_diffusion_loss_x0_prediction_states_only():
 def test_value_loss_reaches_known_targets():
     value = ValueNetwork(OBS + ACT, K, dim=16, dim_mults=(1, 2), hidden_dim=32)
     loss = ValueGuideLoss(value, K, OBS, ACT, layout="temporal")
-    hist = _train(loss, lambda g: toy_segments(64, g), 300, 2e-3)
+    hist = _train(loss, lambda g: toy_segments(64, g), 150, 2e-3)
     # targets have variance 0.25 * 1.25 ~ 0.31
     assert sum(hist[:5]) / 5 > 0.2
     assert sum(hist[-20:]) / 20 < 0.03

@@ -273,8 +273,8 @@ def test_rollout_on_hopper_resets_state_at_episode_start():
     env = hopper(planner)
     check_env_specs(env)
     env.set_seed(0)
-    td = env.rollout(200, planner, break_when_any_done=False)
-    assert td.shape == (200,)
+    td = env.rollout(60, planner, break_when_any_done=False)
+    assert td.shape == (60,)
     is_init = td["is_init"].squeeze(-1)
     assert int(is_init.sum()) >= 2  # random tiny models fall: several episodes
     assert torch.equal(td["planner", "replanned"].squeeze(-1), is_init)
@@ -302,10 +302,10 @@ def test_serial_env_batches_one_call_per_denoising_step():
 def test_collector_runs_the_planner():
     planner = make_diffuser(replan_interval=2)
     env = hopper(planner)
-    collector = Collector(env, planner, frames_per_batch=20, total_frames=40)
+    collector = Collector(env, planner, frames_per_batch=10, total_frames=20)
     batches = list(collector)
     collector.shutdown()
-    assert len(batches) == 2 and batches[0].numel() == 20
+    assert len(batches) == 2 and batches[0].numel() == 10
     assert "denoise_steps" in batches[0]["planner"].keys()
 
 

@@ -7,7 +7,8 @@
 For each planner: the median wall time of a decision over ``--repeats`` (after warm-up), on a
 batch of ``--envs`` observations, and decisions/s. Also one guided denoising step on the same
 batch (the unit TDP's refinement is compared with), the value call on the finished plans that
-TDP ranks and compares plans with, TDP's triangular initial plan (full-length and growing), warm start and Tree-Warm-Start (both
+TDP ranks and compares plans with, the refinement ranked by the guidance step's ``J`` instead
+(``ranking="guide"``, no value call of its own), TDP's triangular initial plan (full-length and growing), warm start and Tree-Warm-Start (both
 re-noised to level 5), and
 TDP's mean decision *including its replans* measured in real rollouts of the checkpoint's
 evaluation env (random observations would not replan as a real episode does). A states-only
@@ -124,11 +125,13 @@ def sweep_table(sweep: list[dict]) -> str:
     """One row per batch size: TDP's refinement and TDP with its replans against Diffuser, both in
     decisions/s ratios, TDP's decisions/s and the refinement's cost in guided denoising steps."""
     rows = ["| envs | refinement vs Diffuser | TDP with its replans vs Diffuser | decisions/s (TDP with replans) "
-            "| refinement / one guided step |", "|---|---|---|---|---|"]
+            "| refinement / one guided step | guide-ranked refinement / one guided step |", "|---|---|---|---|---|---|"]
     for point in sweep:
         lat, n = point["latency_s"], point["envs"]
+        ranked = lat.get("tdp_refinement_guide_ranked")
+        ranked = "-" if ranked is None else f"{ranked / lat['guided_step']:.2f}"
         rows.append(f"| {n} | {lat['diffuser'] / lat['tdp_refinement']:.1f}x | {lat['diffuser'] / lat['tdp_average']:.1f}x "
-                    f"| {n / lat['tdp_average']:.1f} | {lat['tdp_refinement'] / lat['guided_step']:.2f} |")
+                    f"| {n / lat['tdp_average']:.1f} | {lat['tdp_refinement'] / lat['guided_step']:.2f} | {ranked} |")
     return "\n".join(rows)
 
 
@@ -203,6 +206,10 @@ def measure(args: argparse.Namespace, n: int) -> dict:
                          models, model_cfg, obs_norm, act_norm).to(device)
     refine_td = observations(tdp, n, False, carried)
     results["tdp_refinement"] = median_time(lambda: never(refine_td.clone()), args.repeats)
+    if guide is not None:  # ranked by the last guidance step's J: no value call of its own
+        by_guide = make_planner({**PLANNERS["tdp"], **common, "top_m": top_m, "replan": "never", "ranking": "guide"},
+                                models, model_cfg, obs_norm, act_norm).to(device)
+        results["tdp_refinement_guide_ranked"] = median_time(lambda: by_guide(refine_td.clone()), args.repeats)
     for name in ("diffuser", "ddim", "warm_start", "tree_warm_start"):
         planner = planners[name]
         first = planner(observations(planner, n, True))["next"].select("planner")
@@ -236,6 +243,8 @@ def measure(args: argparse.Namespace, n: int) -> dict:
     table += [f"| {r[0]} | {r[1]:.4f} | {r[2]:.2f} | {r[3]:.1f}x |" for r in rows]
     summary = {
         "refinement_over_guided_step": results["tdp_refinement"] / results["guided_step"],
+        **({"guide_ranked_refinement_over_guided_step": results["tdp_refinement_guide_ranked"] / results["guided_step"]}
+           if "tdp_refinement_guide_ranked" in results else {}),
         "value_call_over_refinement": results["value_call"] / results["tdp_refinement"],
         "growing_over_full_triangular": results["tdp_triangular_growing"] / results["tdp_triangular"],
         "diffuser_over_tdp_average": results["diffuser"] / results["tdp_average"],

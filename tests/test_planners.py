@@ -103,6 +103,33 @@ def test_call_counts_diffuser_triangular_refinement():
     warm = make_diffuser(warm_start_level=3)
     assert [c for _, c, _ in _decide(warm, 3)] == [K, 3, 3]
 
+def test_guide_ranking_selects_by_the_guidance_values_without_a_value_call_of_its_own():
+    def observation(start):
+        return TensorDict({"observation": torch.randn(1, OBS), "is_init": torch.full((1, 1), start),
+                           "previous_reward": torch.zeros(1, 1)}, [1])
+
+    layouts = {}
+    for ranking in ("final", "guide"):
+        torch.manual_seed(0)
+        planner = make_tdp(replan="never", ranking=ranking)
+        first = planner(observation(True))  # the triangular plan, then one refinement
+        planner.value_network.levels.clear()
+        outputs = []
+        hook = planner.value_network.register_forward_hook(lambda mod, args, out: outputs.append(out.detach()))
+        td = planner(first["next"].clone().update(observation(False)))
+        hook.remove()
+        layouts[ranking] = [lv.tolist() for lv in planner.value_network.levels]
+        if ranking == "guide":  # the carried values: the top-m of the last guidance call's J, best first
+            top = outputs[-1].reshape(1, M).topk(2, dim=1).values
+            torch.testing.assert_close(td["next", "planner", "plan_values"], top)
+    finished = planner.final_levels.expand(M, H).tolist()
+    assert layouts["final"] == layouts["guide"] + [finished]  # one value call more: on the finished plans
+    assert len(layouts["guide"]) == 2 and finished not in layouts["guide"]  # the 2 guidance calls only
+    with pytest.raises(ValueError, match="needs a guide"):
+        make_tdp(ranking="guide", guide=None)
+    with pytest.raises(ValueError, match="unknown ranking"):
+        make_tdp(ranking="best")
+
 
 def test_replanning_thresholds_and_interval():
     always = _decide(make_tdp(threshold=float("-inf")), 5)

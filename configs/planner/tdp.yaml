@@ -5,6 +5,7 @@ num_candidates: ${profile.num_candidates}
 top_m: ${profile.top_m}
 refine_depth: 0      # >0 (not in the paper): re-noise the carried plan this many levels before refining
 replan: value        # value | state | interval | never
+ranking: final       # final: J of the finished plans (one value call) | guide: the last guidance step's J
 threshold: ${task.replan_threshold}
 interval: 10
 gamma: ${dataset.discount}

@@ -12,6 +12,7 @@ from torchrl_tdp.envs.transforms import PreviousReward
 from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
 REPLAN_CRITERIA = ("value", "state", "interval", "never")
+RANKINGS = ("final", "guide")
 
 
 class TemporalDiffusionPlanner(DiffusionPlannerBase):
@@ -26,8 +27,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     pure noise (inputs are full-length temporal layouts); ``"growing"`` grows the plan as the
     paper describes (the model must be trained with ``crop_prob > 0``).
 
-    Candidates are ranked by ``J`` of the finished plans ``x_0(tau)`` (one value call per
-    decision, no gradient), which is also what the value criterion compares:
+    ``ranking="final"`` ranks the candidates by ``J`` of the finished plans ``x_0(tau)`` (one
+    value call per decision, no gradient); ``"guide"`` by the ``J`` the last guidance step
+    computed on its input (as Diffuser's code ranks; no extra call, needs a ``guide``). The
+    value criterion compares the same ``J``:
 
     - ``"value"``: ``J(x_0(tau)) - r * reward_scale - gamma * J(x_0(tau_{t+1})) > threshold``
       (the previous plan and the refined one), with ``r`` read from ``reward_key`` (add
@@ -86,13 +89,20 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         reward_key: NestedKey = "previous_reward",
         positions_per_level: int | None = None,
         refine_depth: int = 0,
+        ranking: str = "final",
         **kwargs,
     ):
         if replan not in REPLAN_CRITERIA:
             raise ValueError(f"unknown replanning criterion {replan!r}: expected one of {REPLAN_CRITERIA}")
+        if ranking not in RANKINGS:
+            raise ValueError(f"unknown ranking {ranking!r}: expected one of {RANKINGS}")
         self.replan = replan
         self.reward_key = reward_key
+        self.ranking = ranking
         super().__init__(*args, top_m=top_m, **kwargs)
+        if ranking == "guide" and self.guide is None:
+            raise ValueError("ranking='guide' ranks by the guidance step's values: it needs a guide (or use "
+                             "ranking='final')")
         if math.isnan(threshold):
             raise ValueError("threshold is NaN: use a number (or inf to replan only at episode start)")
         if not 0.0 <= gamma <= 1.0:
@@ -129,7 +139,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         return [self.triangular, [self.refinement]]
 
     def _ranks_by_final_value(self) -> bool:
-        return True
+        return self.ranking == "final"
 
     @property
     def triangular_calls(self) -> int:
@@ -151,8 +161,9 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
 
     def _denoise_and_select(self, x: torch.Tensor, stages, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Top-``m`` plans ``[N, m, H, D]`` and their ``J(x_0(tau))`` ``[N, m]``, best first."""
-        x, _ = self._run_stages(x, stages, obs)
-        return self._select(x, self._values(x, self.final_levels), obs.shape[0])
+        x, guided = self._run_stages(x, stages, obs)
+        values = guided if self.ranking == "guide" else self._values(x, self.final_levels)
+        return self._select(x, values, obs.shape[0])
 
     def _triangular(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)

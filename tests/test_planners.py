@@ -131,6 +131,22 @@ def test_guide_ranking_selects_by_the_guidance_values_without_a_value_call_of_it
         make_tdp(ranking="best")
 
 
+def test_a_warm_replan_refines_the_carried_plan_renoised_instead_of_planning_from_noise():
+    depth = 3
+    always = make_tdp(threshold=float("-inf"), replan_depth=depth)
+    steps = _decide(always, 4)
+    assert [r for r, _, _ in steps] == [True] * 4
+    assert [c for _, c, _ in steps] == [K] + [1 + 1 + depth] * 3  # the refinement, then the re-noised one
+    assert [s[1] for s in steps[1][2]] == [H - 1 + 1] * (2 + depth)  # carried plans (shifted, one appended)
+    shifted = always.final_levels.tolist()[1:] + [K]
+    warm_start = [min(level + depth, K) for level in shifted]  # the shifted plan re-noised depth levels
+    assert [lv[0].tolist() for lv in always.denoiser.levels[-(2 + depth):-depth]] == [shifted, warm_start]
+    with pytest.raises(ValueError, match="replan_depth must be >= 1"):
+        make_tdp(replan_depth=0)
+    with pytest.raises(ValueError, match="refinement depth must be in"):
+        make_tdp(replan_depth=K)
+
+
 def test_replanning_thresholds_and_interval():
     always = _decide(make_tdp(threshold=float("-inf")), 5)
     assert all(r for r, _, _ in always)
@@ -246,6 +262,9 @@ def _planners_and_layouts():
         ("tdp_value_criterion", lambda: make_tdp(threshold=float("-inf")), {}),
         ("tdp_deeper_refinement", lambda: make_tdp(replan="never", refine_depth=3), {}),
         ("tdp_inv_deeper_refinement", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, replan="never", refine_depth=3),
+         {"ppl": 2, "kappa": 2}),
+        ("tdp_warm_replan", lambda: make_tdp(threshold=float("-inf"), replan_depth=3), {}),
+        ("tdp_inv_warm_replan", lambda: make_tdp(inverse_dynamics=inv(), kappa=2, threshold=float("-inf"), replan_depth=4),
          {"ppl": 2, "kappa": 2}),
         ("diffuser", make_diffuser, {}),
         ("diffuser_unguided", lambda: make_diffuser(guide=None), {}),

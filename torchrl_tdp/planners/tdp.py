@@ -42,6 +42,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     ``refine_depth`` (not in the paper; 0 is the paper's refinement) re-noises the carried plan
     that many levels higher before each refinement, which then costs ``kappa + refine_depth``
     calls: the near future, almost clean in the carried plan, gets room to follow the observation.
+    ``replan_depth`` (not in the paper; ``None`` is the paper's replanning) makes a replan after
+    episode start a refinement of the carried plan re-noised that many levels instead of a
+    triangular plan from noise: ``kappa + replan_depth`` calls instead of ``K``, so an env that
+    replans holds a batch back less.
 
     ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
     only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
@@ -89,6 +93,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         reward_key: NestedKey = "previous_reward",
         positions_per_level: int | None = None,
         refine_depth: int = 0,
+        replan_depth: int | None = None,
         ranking: str = "final",
         **kwargs,
     ):
@@ -126,6 +131,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         self.triangular = triangular_schedule(*args, mode=triangular)
         self.refine_depth = refine_depth
         self.refinement = refinement_schedule(*args, depth=refine_depth)
+        if replan_depth is not None and replan_depth < 1:
+            raise ValueError(f"replan_depth must be >= 1 (or None: replan from noise), got {replan_depth}")
+        self.replan_depth = replan_depth
+        self.warm_replan = None if replan_depth is None else refinement_schedule(*args, depth=replan_depth)
         self.register_buffer("final_levels", plan_levels(*args), persistent=False)
         self._state_level = max(int(self.final_levels[1]), 1) if self.horizon > 1 else 1
 
@@ -136,7 +145,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         return [PreviousReward(out_key=self.reward_key)] if self.replan == "value" else []
 
     def _stages(self):
-        return [self.triangular, [self.refinement]]
+        return [self.triangular, [self.refinement]] + ([[self.warm_replan]] if self.warm_replan is not None else [])
 
     def _ranks_by_final_value(self) -> bool:
         return self.ranking == "final"
@@ -169,15 +178,17 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)
         return self._denoise_and_select(x, self.triangular, obs)
 
-    def _refine(self, obs: torch.Tensor, plans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _refine(self, obs: torch.Tensor, plans: torch.Tensor, stage=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The carried top-``m`` ``plans [N, m, H, D]`` refined by ``stage`` (default: the refinement)."""
         n = obs.shape[0]
         repeats = self.num_candidates // plans.shape[1]
         x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
-        return self._denoise_and_select(x, [self.refinement], obs)
+        return self._denoise_and_select(x, [stage or self.refinement], obs)
 
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]
-        plans, values = state["plans"].clone(), state["plan_values"].clone()
+        carried = state["plans"]
+        plans, values = carried.clone(), state["plan_values"].clone()
         last_value = state["last_value"].reshape(n)
         steps_since = state["steps_since_replan"].reshape(n)
         replanned = is_init.clone()
@@ -204,10 +215,15 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                     raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
                 replanned[idx] = criterion[idx] > self.threshold
-        idx = replanned.nonzero().squeeze(-1)
+        warm = replanned & ~is_init if self.warm_replan is not None else torch.zeros_like(replanned)
+        idx = (replanned & ~warm).nonzero().squeeze(-1)
         if idx.numel():
             plans[idx], values[idx] = self._triangular(obs[idx])
             calls[idx] += self.triangular_calls
+        idx = warm.nonzero().squeeze(-1)
+        if idx.numel():
+            plans[idx], values[idx] = self._refine(obs[idx], carried[idx], self.warm_replan)
+            calls[idx] += len(self.warm_replan.steps)
         action = self._act(plans[:, 0])
         steps_since = torch.where(replanned, 0, steps_since + 1)
         new_state = {

@@ -193,6 +193,7 @@ def _refinement_syncs(planner) -> int:
 def test_host_syncs_per_decision_and_loss_step():
     # one sync picks the envs to refine, one the envs to replan; validation adds one per input and output
     assert _refinement_syncs(make_tdp(validate=False)) == 2
+    assert _refinement_syncs(make_tdp(validate=False, replan_depth=2)) == 3  # + the envs that replan warm
     assert _refinement_syncs(make_tdp(validate=True)) == 6  # + observation, state, reward, the actions planned
     assert _refinement_syncs(make_diffuser(validate=False)) == 2
     loss, td = _loss_and_batch()

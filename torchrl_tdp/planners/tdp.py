@@ -215,15 +215,16 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                     raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
                 replanned[idx] = criterion[idx] > self.threshold
-        warm = replanned & ~is_init if self.warm_replan is not None else torch.zeros_like(replanned)
-        idx = (replanned & ~warm).nonzero().squeeze(-1)
+        fresh = replanned if self.warm_replan is None else replanned & is_init
+        idx = fresh.nonzero().squeeze(-1)
         if idx.numel():
             plans[idx], values[idx] = self._triangular(obs[idx])
             calls[idx] += self.triangular_calls
-        idx = warm.nonzero().squeeze(-1)
-        if idx.numel():
-            plans[idx], values[idx] = self._refine(obs[idx], carried[idx], self.warm_replan)
-            calls[idx] += len(self.warm_replan.steps)
+        if self.warm_replan is not None:  # one host sync more: the envs that replan warm
+            idx = (replanned & ~is_init).nonzero().squeeze(-1)
+            if idx.numel():
+                plans[idx], values[idx] = self._refine(obs[idx], carried[idx], self.warm_replan)
+                calls[idx] += len(self.warm_replan.steps)
         action = self._act(plans[:, 0])
         steps_since = torch.where(replanned, 0, steps_since + 1)
         new_state = {

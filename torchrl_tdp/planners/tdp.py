@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_tdp.diffusion import derive_kappa, plan_levels, refinement_schedule, triangular_schedule
+from torchrl_tdp.diffusion import Stage, derive_kappa, plan_levels, refinement_schedule, triangular_schedule
 from torchrl_tdp.envs.transforms import PreviousReward
 from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
@@ -169,7 +169,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         return 0.5 * sq / var + 0.5 * self.obs_dim * math.log(2 * math.pi * float(var))
 
     def _denoise_and_select(self, x: torch.Tensor, stages, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Top-``m`` plans ``[N, m, H, D]`` and their ``J(x_0(tau))`` ``[N, m]``, best first."""
+        """Top-``m`` plans ``[N, m, H, D]`` and the ``J`` they are ranked by ``[N, m]``, best first."""
         x, guided = self._run_stages(x, stages, obs)
         values = guided if self.ranking == "guide" else self._values(x, self.final_levels)
         return self._select(x, values, obs.shape[0])
@@ -178,12 +178,14 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)
         return self._denoise_and_select(x, self.triangular, obs)
 
-    def _refine(self, obs: torch.Tensor, plans: torch.Tensor, stage=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _refine(
+        self, obs: torch.Tensor, plans: torch.Tensor, stage: Stage | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The carried top-``m`` ``plans [N, m, H, D]`` refined by ``stage`` (default: the refinement)."""
         n = obs.shape[0]
         repeats = self.num_candidates // plans.shape[1]
         x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
-        return self._denoise_and_select(x, [stage or self.refinement], obs)
+        return self._denoise_and_select(x, [self.refinement if stage is None else stage], obs)
 
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]

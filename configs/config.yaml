@@ -23,7 +23,7 @@ device: auto             # auto: cuda when available, else cpu (training, evalua
 
 dataset:
   spec: ${task.dataset}
-  normalizer: gaussian
+  normalizer: gaussian   # gaussian (Diffuser) | limits | cdf (Decision Diffuser: marginal CDFs onto [-1, 1])
   discount: 0.99
   termination_penalty: ${task.termination_penalty}
   reward_scale: 1.0
@@ -58,6 +58,8 @@ train:
 
 noise_scale: 1.0         # sampling temperature of every planner, in (0, 1]: each noise drawn is multiplied by it
                          # (1: the model's distribution; Decision Diffuser's reference code samples at 0.5)
+clip_denoised: null      # c > 0: clamp every predicted clean plan to [-c, c] in normalized units (Decision Diffuser:
+                         # 1.0, with its cdf normalizer whose data lie in [-1, 1]); null: no clamp (Diffuser's locomotion)
 
 guide:                   # per task: task.guide_scale, task.guide_t_stopgrad
   scale: ${task.guide_scale}

@@ -4,7 +4,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_tdp.data import Normalizer, SegmentDataset, discounted_returns, load_offline_data, make_segment_buffer
+from torchrl_tdp.data import (CDFNormalizer, Normalizer, SegmentDataset, discounted_returns, fit_normalizer, load_offline_data,
+                              make_segment_buffer, normalizer_from_state)
 from torchrl_tdp.data.generate import generate_pointmaze, load_or_generate, pointmaze_dataset_id
 from torchrl_tdp.data.offline import OfflineData
 from torchrl_tdp.data.pointmaze import (GOAL_RADIUS, WaypointController, WaypointPolicy, collect_episode,
@@ -117,8 +118,34 @@ def test_normalizers_invert_exactly():
     assert float(lim[:, :3].min()) == pytest.approx(-1, abs=1e-5) and float(lim[:, :3].max()) == pytest.approx(1, abs=1e-5)
     with pytest.raises(ValueError, match="NaN"):
         Normalizer.fit(torch.tensor([[float("nan")]]))
-    with pytest.raises(ValueError, match="unknown normalizer"):
+    with pytest.raises(ValueError, match="unknown affine normalizer"):
         Normalizer.fit(data, "minmax")
+    with pytest.raises(ValueError, match="unknown normalizer 'minmax'"):
+        fit_normalizer(data, "minmax")
+
+
+def test_cdf_normalizer_matches_the_empirical_cdf_and_clamps():
+    """Decision Diffuser's CDFNormalizer: 2 F(x) - 1 with F the share of data <= x, linear between
+    the data's values; inputs clamped to the data's range; unnormalize inverts it and clamps."""
+    torch.manual_seed(0)
+    data = torch.stack([torch.randn(5000).exp(), torch.randint(0, 3, (5000,)).float(), torch.full((5000,), 2.0)], -1)
+    norm = fit_normalizer(data, "cdf")
+    assert isinstance(norm, CDFNormalizer) and norm.dim == 3
+    z = norm.normalize(data)
+    share_below = (data[:, :1] <= data[:, :1].T).double().mean(0)  # F at every data point of the skewed dimension
+    torch.testing.assert_close(z[:, 0].double(), 2 * share_below - 1, atol=2 / 2048 + 1e-5, rtol=0)
+    assert set(z[:, 1].unique().tolist()) == pytest.approx(
+        [2 * float((data[:, 1] <= v).float().mean()) - 1 for v in (0.0, 1.0, 2.0)], abs=1e-5)
+    assert bool((z[:, 2] == 0).all())  # a constant dimension
+    torch.testing.assert_close(norm.unnormalize(z)[:, 0], data[:, 0], atol=1e-3, rtol=1e-3)
+    assert bool((norm.unnormalize(z)[:, 2] == 2.0).all())
+    outside = torch.tensor([[-5.0, -5.0, 2.0], [1e6, 7.0, 2.0]])
+    torch.testing.assert_close(norm.unnormalize(norm.normalize(outside)), torch.stack([data.min(0).values, data.max(0).values]))
+    torch.testing.assert_close(norm.unnormalize(torch.full((1, 3), 3.0)), data.max(0).values.unsqueeze(0))
+    rebuilt = normalizer_from_state(norm.state())
+    torch.testing.assert_close(rebuilt.normalize(data), z)
+    with pytest.raises(ValueError, match="unknown kind 'minmax'"):
+        normalizer_from_state({"kind": "minmax"})
 
 
 def test_value_targets_on_three_step_toy():

@@ -39,9 +39,9 @@ TINY = [
 ]
 
 
-def config(run_dir, *overrides):
+def config(run_dir, *overrides, name="config"):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose("config", overrides=[*TINY, f"run_dir={run_dir}", *overrides])
+        return compose(name, overrides=[*TINY, f"run_dir={run_dir}", *overrides])
 
 
 def _weights(path):
@@ -232,7 +232,7 @@ def test_planner_variants_extend_their_base_and_keep_their_own_settings(tmp_path
 
 
 @pytest.mark.parametrize("task", sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")))
-@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd"])
+@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_inv", "paper_inv", "cpu_dd", "paper_dd", "cpu_dd_ref"])
 def test_every_task_and_profile_composes(task, profile):
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("config", overrides=[f"task={task}", f"profile={profile}"])
@@ -443,6 +443,22 @@ def test_decision_diffuser_trains_and_acts_through_the_recipes(maze_data, tmp_pa
     assert results["dd"]["replan_interval"] == 1.0
     planner = load_planner(ckpt, "dd")
     assert planner.guidance_weight == 1.2 and planner.target_return == cfg.task.dd_target_return
+
+
+def test_decision_diffuser_at_its_reference_point_trains_and_acts_through_the_recipes(maze_data, tmp_path):
+    """configs/dd_ref.yaml: epsilon prediction, uniform layouts only, the CDF normalizer (saved and
+    restored with the checkpoint), plans clamped to [-1, 1] and sampled at temperature 0.5."""
+    cfg = config(tmp_path, "train.steps=2", name="dd_ref")
+    assert (cfg.profile.prediction, cfg.loss.layout, cfg.dataset.normalizer) == ("epsilon", "uniform", "cdf")
+    ckpt = train_recipe.train(cfg)
+    assert load_checkpoint(ckpt)["normalizers"]["observation"]["kind"] == "cdf"
+    results = evaluate_recipe.evaluate(cfg)
+    assert list(results) == ["dd"] and results["dd"]["denoise_steps_per_decision"] == 8
+    planner = load_planner(ckpt, "dd")
+    assert (planner.noise_scale, planner.clip_denoised, planner.prediction) == (0.5, 1.0, "epsilon")
+    assert planner.obs_normalizer.kind == "cdf"
+    with pytest.raises(ValueError, match="layout"):  # TDP needs temporal layouts this model never trained on
+        load_planner(ckpt, "tdp")
 
 
 def test_checkpoint_with_non_finite_weights_is_refused(maze_data, tmp_path):

@@ -12,19 +12,19 @@ from torch import nn
 from torchrl.data import TensorSpec
 
 from torchrl_tdp.checkpoint import Checkpoint
-from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.data.normalizers import DataNormalizer, normalizer_from_state
 from torchrl_tdp.envs import env_action_spec
 from torchrl_tdp.factory import make_models, make_planner
 from torchrl_tdp.planners import DiffusionPlannerBase
 
 
-def _normalizers(checkpoint: Checkpoint) -> tuple[Normalizer, Normalizer]:
+def _normalizers(checkpoint: Checkpoint) -> tuple[DataNormalizer, DataNormalizer]:
     """The observation and action normalizers a checkpoint was trained with."""
     norms = checkpoint.normalizers
-    return tuple(Normalizer(n["loc"], n["scale"], n["kind"]) for n in (norms["observation"], norms["action"]))
+    return tuple(normalizer_from_state(norms[name]) for name in ("observation", "action"))
 
 
-def load_trained(path: str | Path, use_ema: bool = True) -> tuple[Checkpoint, nn.ModuleDict, Normalizer, Normalizer]:
+def load_trained(path: str | Path, use_ema: bool = True) -> tuple[Checkpoint, nn.ModuleDict, DataNormalizer, DataNormalizer]:
     """A planner checkpoint, its (EMA) models in eval mode and its normalizers.
 
     Examples:

@@ -6,3 +6,4 @@ condition_scale: ${task.returns_scale}
 guidance_weight: 1.2
 replan_interval: 1
 noise_scale: ${noise_scale}
+clip_denoised: ${clip_denoised}

@@ -3,3 +3,4 @@ type: diffuser
 num_candidates: ${profile.num_candidates}
 guide: ${guide}
 noise_scale: ${noise_scale}
+clip_denoised: ${clip_denoised}

@@ -12,3 +12,4 @@ interval: 10
 gamma: ${dataset.discount}
 guide: ${guide}
 noise_scale: ${noise_scale}
+clip_denoised: ${clip_denoised}

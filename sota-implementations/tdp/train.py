@@ -60,10 +60,6 @@ from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.zoo import file_sha256  # noqa: E402
 
 
-def _normalizer_state(norm) -> dict:
-    return {"loc": norm.loc, "scale": norm.scale, "kind": norm.kind}
-
-
 def train(cfg: DictConfig) -> Path:
     """Run (or resume) training; returns the checkpoint path. One run per ``run_dir`` at a time."""
     validate_config(cfg)
@@ -239,8 +235,8 @@ class _Run:
             step=step, config=OmegaConf.to_container(cfg, resolve=True), model_config=model_config(cfg),
             obs_dim=dataset.obs_dim, action_dim=dataset.action_dim, models=self.models.state_dict(),
             ema=self.ema.module.state_dict(),
-            normalizers={"observation": _normalizer_state(dataset.obs_normalizer),
-                         "action": _normalizer_state(dataset.action_normalizer)},
+            normalizers={"observation": dataset.obs_normalizer.state(),
+                         "action": dataset.action_normalizer.state()},
             trained_on=TrainedOn.of(self.data, self.fingerprint),
             training={
                 "ema_state": self.ema.state_dict(), "optimizer": self.optimizer.state_dict(),

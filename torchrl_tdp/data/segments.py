@@ -15,7 +15,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
-from torchrl_tdp.data.normalizers import Normalizer
+from torchrl_tdp.data.normalizers import DataNormalizer, fit_normalizer
 
 
 class SegmentSampler(Sampler):
@@ -253,7 +253,7 @@ class SegmentDataset:
         reward_scale: float = 1.0,
         value_horizon: int | None = None,
         generator: torch.Generator | None = None,
-        normalizers: tuple[Normalizer, Normalizer] | None = None,
+        normalizers: tuple[DataNormalizer, DataNormalizer] | None = None,
     ):
         for name, value in (("horizon", horizon), ("batch_size", batch_size)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -269,7 +269,7 @@ class SegmentDataset:
         self.discount = discount
         self.reward_scale = reward_scale
         if normalizers is None:
-            normalizers = (Normalizer.fit(t["observation"], normalizer), Normalizer.fit(t["action"], normalizer))
+            normalizers = (fit_normalizer(t["observation"], normalizer), fit_normalizer(t["action"], normalizer))
         for name, norm in zip(("observation", "action"), normalizers):
             if norm.dim != t[name].shape[-1]:
                 raise ValueError(f"the {name} normalizer has size {norm.dim}, the data's {name}s {t[name].shape[-1]}")

@@ -49,6 +49,9 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             pure noise plans start from, each reverse step's) is multiplied by it. 1 samples the
             model's distribution (Diffuser, TDP); below 1 draws plans nearer its mode (Decision
             Diffuser's reference code samples at 0.5).
+        clip_denoised: ``c > 0`` clamps every predicted clean plan to ``[-c, c]`` (normalized
+            units) before the posterior step; Decision Diffuser clamps to ``[-1, 1]``, where its
+            CDF normalizer puts the data. ``None``: no clamp.
         deterministic_seed: seed of the noise under a deterministic exploration type.
         trained_on: what the model was trained on (:class:`~torchrl_tdp.checkpoint.TrainedOn`:
             dataset, its env, observation keys, reference returns), as
@@ -109,6 +112,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
             raise ValueError(f"top_m must be in [1, num_candidates={num_candidates}], got {top_m}")
         if not 0 < noise_scale <= 1:
             raise ValueError(f"noise_scale must be in (0, 1], got {noise_scale}")
+        if clip_denoised is not None and not 0 < clip_denoised < math.inf:
+            raise ValueError(f"clip_denoised must be None or a finite number > 0, got {clip_denoised}")
         for name, net in (("denoiser", denoiser), ("value_network", value_network)):
             net_steps = getattr(getattr(net, "encoder", None), "num_steps", None)
             if net_steps is not None and net_steps != schedule.num_steps:

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
 from torchrl_tdp import cli  # noqa: E402
 from torchrl_tdp.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_tdp.data import Normalizer, SegmentDataset  # noqa: E402
+from torchrl_tdp.data import Normalizer, SegmentDataset, fit_normalizer, normalizer_from_state  # noqa: E402
 from torchrl_tdp.data.generate import main as generate_main  # noqa: E402
 from torchrl_tdp.diffusion import DiffusionSchedule, GuideConfig, LevelSampler  # noqa: E402
 from torchrl_tdp.files import FolderLock, atomic_write  # noqa: E402
@@ -137,6 +137,9 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("TDP guide ranking without a guide", lambda: tdp(ranking="guide", guide=None), ("ranking", "guide")),
         ("TDP replan_depth 0", lambda: tdp(replan_depth=0), ("replan_depth",)),
         ("TDP replan_depth past K", lambda: tdp(replan_depth=K), ("depth",)),
+        ("planner clip_denoised 0", lambda: diffuser(clip_denoised=0.0), ("clip_denoised",)),
+        ("CDF normalizer fitted on NaN", lambda: fit_normalizer(torch.tensor([[0.0], [math.nan]]), "cdf"), ("NaN",)),
+        ("checkpoint normalizer of an unknown kind", lambda: normalizer_from_state({"kind": "minmax"}), ("minmax",)),
         ("guide scale NaN", lambda: GuideConfig(scale=math.nan), ("scale",)),
         ("guide scale negative", lambda: GuideConfig(scale=-1.0), ("scale",)),
         ("guide steps -1", lambda: GuideConfig(n_guide_steps=-1), ("n_guide_steps",)),
@@ -181,6 +184,7 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("train.lr=nan", lambda: _train(tmp / "c", "train.lr=nan"), ("train.lr",)),
         ("train.batch_size=0", lambda: _train(tmp / "d", "train.batch_size=0"), ("train.batch_size",)),
         ("train.log_every=0", lambda: _train(tmp / "e", "train.log_every=0"), ("train.log_every",)),
+        ("dataset.normalizer=minmax", lambda: _train(tmp / "e2", "dataset.normalizer=minmax"), ("dataset.normalizer",)),
         ("profile.horizon=0", lambda: _train(tmp / "f", "profile.horizon=0"), ("profile.horizon",)),
         ("evaluate.num_envs=0", lambda: _train(tmp / "g", "evaluate.num_envs=0"), ("evaluate.num_envs",)),
         ("evaluate.episodes=0", lambda: _train(tmp / "h", "evaluate.episodes=0"), ("evaluate.episodes",)),

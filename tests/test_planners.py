@@ -63,6 +63,28 @@ def hopper(planner, n_envs=None):
     return env
 
 
+def test_diffuser_skips_the_guidance_calls_of_steps_below_t_stopgrad_with_the_same_plans_and_values():
+    """Levels <= t_stopgrad get no gradient, so Diffuser runs those steps without the guidance's
+    value-and-gradient calls: the K = 8, t_stopgrad = 2 plan makes 6 x 2 guidance calls and one
+    value call on the last step's input, and returns the plans and ranking J of the full loop."""
+    obs = torch.randn(2, OBS)
+    results = {}
+    for skip in (True, False):
+        torch.manual_seed(0)
+        planner = make_diffuser()
+        if not skip:
+            planner._has_gradient = lambda top_moving_level: planner.guide is not None
+        planner.value_network.levels.clear()
+        planner._generator = torch.Generator().manual_seed(0)
+        x = planner._noise(2 * M, H, OBS + ACT, like=obs)
+        results[skip] = planner._run_stages(x, [planner.scratch], obs)
+        results[skip, "calls"] = [int(lv.reshape(-1)[-1]) for lv in planner.value_network.levels]
+    torch.testing.assert_close(results[True][0], results[False][0], rtol=0, atol=0)
+    torch.testing.assert_close(results[True][1], results[False][1], rtol=0, atol=0)
+    assert results[False, "calls"] == [level for level in range(K, 0, -1) for _ in range(2)]
+    assert results[True, "calls"] == [level for level in range(K, 2, -1) for _ in range(2)] + [1]
+
+
 def _decide(planner, steps, reward=0.0, n=1):
     """Call the planner ``steps`` times on random observations; returns per-step diagnostics."""
     td = None

@@ -414,6 +414,7 @@ def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
     ("profile.horizon=0", "profile.horizon"), ("profile.kappa=3", "num_steps"), ("dataset.discount=0", "dataset.discount"),
     ("dataset.value_horizon=0", "dataset.value_horizon"), ("+evaluate.planner_episodes.nope=3", "planner_episodes.nope"),
     ("+evaluate.planner_episodes.diffuser=0", "planner_episodes.diffuser"), ("guide.apply_to=output", "apply_to"), ("guide.scale=-1", "guide scale"),
+    ("dataset.normalizer=minmax", "dataset.normalizer"), ("clip_denoised=0", "clip_denoised"),
 ])
 def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):

@@ -25,6 +25,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Callable
 
+from torchrl_tdp.data.normalizers import NORMALIZER_KINDS
 from torchrl_tdp.diffusion import LAYOUTS
 from torchrl_tdp.modules.temporal_unet import LEVEL_CONDITIONING
 from torchrl_tdp.objectives.diffusion import PREDICTIONS
@@ -109,6 +110,7 @@ TDP_RULES: dict[str, Rule] = {
     "loss.crop_prob": number(0, 1), "loss.action_weight": number(0, 1e6), "loss.condition_dropout": number(0, 1),
     "task.returns_scale": number(0, 1e9, low_open=True), "dataset.discount": number(0, 1, low_open=True),
     "dataset.reward_scale": number(-1e9, 1e9), "dataset.value_horizon": optional(integer(1)),
+    "dataset.normalizer": one_of(*NORMALIZER_KINDS), "clip_denoised": optional(number(0, 1e6, low_open=True)),
     "dataset_loss.batches": integer(1), "dataset_loss.batch_size": integer(1),
 }
 

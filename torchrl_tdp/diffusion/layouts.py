@@ -7,7 +7,7 @@ planning, plan refinement, Diffuser, DDIM and warm-start are all lists of stages
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -92,6 +92,8 @@ class Stage:
 
     With ``renoise_from`` (the levels ``[T]`` the plan sits at after the append), the plan is
     first noised forward from those levels to the path's first levels (``steps[0][0]``).
+    ``top_moving_levels`` (computed once, as Python ints) holds each step's highest level that a
+    position leaves (0 when none moves): guidance skips a step where it is ``<= t_stopgrad``.
 
     Examples:
         >>> from torchrl_tdp.diffusion import refinement_schedule
@@ -103,6 +105,10 @@ class Stage:
     append: int
     steps: list[tuple[torch.Tensor, torch.Tensor]]
     renoise_from: torch.Tensor | None = None
+    top_moving_levels: list[int] = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.top_moving_levels = [int(torch.where(nxt < lv, lv, 0).max()) for lv, nxt in self.steps]
 
 
 def plan_levels(horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1) -> torch.Tensor:

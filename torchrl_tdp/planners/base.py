@@ -364,9 +364,12 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         """Walk ``stages`` on candidate plans ``x [N * M, T, D]`` conditioned on ``obs [N, obs]``.
 
         Returns the plans and ``J`` from the last guidance step ``[N * M]`` (``None`` unguided).
+        A step whose every moving position is at a level ``<= t_stopgrad`` gets no gradient, so it
+        runs without the guidance calls (the result is the same); when it is the last step, ``J``
+        is the one value call on its input that its guidance steps would have returned.
         """
         state = obs.repeat_interleave(x.shape[0] // obs.shape[0], dim=0)
-        values = None
+        values, unguided_input = None, None
 
         def condition(z: torch.Tensor) -> torch.Tensor:
             return condition_first_state(z, state)
@@ -380,15 +383,23 @@ class DiffusionPlannerBase(TensorDictModuleBase):
                     validate=False,
                 )
             x = condition(x)
-            for levels, next_levels in stage.steps:
+            for (levels, next_levels), top_level in zip(stage.steps, stage.top_moving_levels):
+                guide = self.guide if self._has_gradient(top_level) else None
+                unguided_input = (x, levels) if self.guide is not None and guide is None else None
                 x, values = reverse_step(
                     self.denoiser, self.schedule, x, levels.to(x.device), next_levels.to(x.device),
-                    condition=condition, value_fn=self.value_network, guide=self.guide,
+                    condition=condition, value_fn=self.value_network, guide=guide,
                     sampler=self.sampler, eta=self.eta, prediction=self.prediction,
                     clip_denoised=self.clip_denoised, noise_scale=self.noise_scale, generator=self._generator,
                     validate=False,
                 )
+        if unguided_input is not None:
+            values = self._values(*unguided_input)
         return x, values
+
+    def _has_gradient(self, top_moving_level: int) -> bool:
+        """Whether guidance moves any position of a step whose highest moving level is ``top_moving_level``."""
+        return self.guide is not None and self.guide.n_guide_steps > 0 and top_moving_level > self.guide.t_stopgrad
 
     # -- training support -----------------------------------------------------------------
     def _stages(self) -> list[list[Stage]]:

@@ -15,6 +15,13 @@ normalized units (per observation dimension and over all), their ratio (below 1:
 predicts the step better than no change), the same split into steps that acted on a fresh plan
 (replanned) and on a carried one (refined or followed), and each episode's return. Prints a
 markdown table and writes JSON (``--out``).
+
+For an inverse-dynamics planner also: the RMS gap between the action it took,
+``I(s_t, s_plan_{t+1})``, and the action ``I(s_t, s_{t+1})`` for the state it reached, and the
+share of action components that ``I(s_t, s_plan_{t+1})`` put outside the env's bounds (clipped), per
+group; and, once per checkpoint, the inverse model's own RMS error on the dataset's transitions
+(``I(s_t, s_{t+1})`` against ``a_t``, normalized action units; predicting the mean action scores
+1 with the Gaussian normalizer), so that a plan's miss can be weighed against the model's.
 """
 from __future__ import annotations
 
@@ -26,13 +33,30 @@ from typing import Any
 import torch
 
 from torchrl_tdp.checkpoint import load_checkpoint
+from torchrl_tdp.data import flat_steps, load_offline_data
 from torchrl_tdp.zoo import planner_overrides
 from torchrl_tdp.envs.builders import close_env, env_from_spec, make_env
-from torchrl_tdp.loading import load_planner
+from torchrl_tdp.loading import load_planner, load_trained
 
 
 def _rms(sum_sq: float, count: int) -> float:
     return (sum_sq / count) ** 0.5 if count else float("nan")
+
+
+def inverse_error_on_data(checkpoint: str, max_transitions: int = 50_000) -> dict:
+    """The inverse model's RMS error on the first ``max_transitions`` within-episode transitions of
+    the checkpoint's dataset, in normalized action units, and the mean-action guess's ({} without one)."""
+    bundle, models, obs_norm, act_norm = load_trained(checkpoint)
+    if "inverse_dynamics" not in models:
+        return {}
+    steps = flat_steps(load_offline_data(bundle.trained_on.dataset_id))[: max_transitions + 1]
+    same_episode = steps["episode"][1:] == steps["episode"][:-1]
+    obs = obs_norm.normalize(steps["observation"].float())
+    actions = act_norm.normalize(steps["action"].float())[:-1][same_episode]
+    with torch.no_grad():
+        predicted = models["inverse_dynamics"](obs[:-1][same_episode], obs[1:][same_episode])
+    return {"transitions": int(same_episode.sum()), "inverse_rms": float((predicted - actions).pow(2).mean().sqrt()),
+            "mean_action_rms": float((actions - actions.mean(0)).pow(2).mean().sqrt())}
 
 
 def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes: int, seed: int, max_steps: int,
@@ -47,7 +71,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
         kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
         settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
     # per group of steps (acted on a fresh plan or a carried one): squared errors [obs_dim] of the plan and of no change
-    sums = {group: [0.0, 0.0, 0] for group in ("fresh", "carried")}
+    sums = {group: [0.0, 0.0, 0, 0.0, 0.0] for group in ("fresh", "carried")}
     first_sq, lengths, returns = 0.0, [], []
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
@@ -63,18 +87,29 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
         acted_on = td["next", "planner", "plans"][:, 0, :2, : planner.obs_dim]  # the plan each step's action came from
         first_sq += float(((acted_on[:, 0] - obs) ** 2).sum())
         step_plan_sq, step_still_sq = (acted_on[:, 1] - reached) ** 2, (obs - reached) ** 2
+        action_gap_sq, clipped = torch.zeros(obs.shape[0]), torch.zeros(obs.shape[0])
+        if planner.inverse_dynamics is not None:  # the action taken against the one for the state reached
+            with torch.no_grad():
+                planned_action = planner.inverse_dynamics(obs, acted_on[:, 1])
+                action_gap_sq = (planned_action - planner.inverse_dynamics(obs, reached)).pow(2).sum(-1)
+                raw = planner.action_normalizer.unnormalize(planned_action)
+                clipped = ((raw < planner.action_low) | (raw > planner.action_high)).float().sum(-1)
         fresh = td["planner", "replanned"].reshape(-1).bool()
         for group, mask in (("fresh", fresh), ("carried", ~fresh)):
             sums[group][0] += step_plan_sq[mask].sum(0)
             sums[group][1] += step_still_sq[mask].sum(0)
             sums[group][2] += int(mask.sum())
+            sums[group][3] += float(action_gap_sq[mask].sum())
+            sums[group][4] += float(clipped[mask].sum())
         lengths.append(obs.shape[0])
         returns.append(float(td["next", "reward"].sum()))
         close_env(env)
     plan_sq, still_sq = sums["fresh"][0] + sums["carried"][0], sums["fresh"][1] + sums["carried"][1]
-    steps, dim = sum(lengths), planner.obs_dim
+    steps, dim, act_dim = sum(lengths), planner.obs_dim, planner.action_dim
     by_plan = {group: {"steps": n, "plan_rms_all": _rms(float(p.sum()), n * dim),
-                       "no_change_rms_all": _rms(float(q.sum()), n * dim)} for group, (p, q, n) in sums.items()}
+                       "no_change_rms_all": _rms(float(q.sum()), n * dim), "action_gap_rms": _rms(g, n * act_dim),
+                       "clipped_share": c / (n * act_dim) if n else float("nan")}
+               for group, (p, q, n, g, c) in sums.items()}
     return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
             "returns": returns, "steps": steps, "plan_rms": (plan_sq / steps).sqrt().tolist(),
             "no_change_rms": (still_sq / steps).sqrt().tolist(),
@@ -102,18 +137,25 @@ def main() -> None:
     overrides = planner_overrides(args.set, args.planner)
     rows = [fidelity(args.checkpoint, args.planner, n, args.episodes, args.seed, args.max_steps, overrides)
             for n in (args.intervals or [None])]
+    inverse = inverse_error_on_data(args.checkpoint)
     print(f"{args.planner} on {args.checkpoint} {overrides or ''} (normalized units; ratio < 1: the plan predicts the "
           "next state better than no change)\n\n| interval | steps | episode lengths | returns | plan RMS | no-change RMS "
-          "| ratio | fresh plans: steps, ratio | carried plans: steps, ratio |\n|---|---|---|---|---|---|---|---|---|")
+          "| ratio | fresh plans: steps, ratio, action gap, clipped | carried plans: steps, ratio, action gap, clipped |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fresh, carried = r["fresh"], r["carried"]
         print(f"| {r['interval'] or 'own'} | {r['steps']} | {r['episode_lengths']} | {[round(x) for x in r['returns']]} "
               f"| {r['plan_rms_all']:.3f} | {r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} "
-              f"| {fresh['steps']}, {fresh['plan_rms_all'] / fresh['no_change_rms_all']:.2f} "
-              f"| {carried['steps']}, {carried['plan_rms_all'] / carried['no_change_rms_all']:.2f} |")
+              f"| {fresh['steps']}, {fresh['plan_rms_all'] / fresh['no_change_rms_all']:.2f}, {fresh['action_gap_rms']:.3f}, "
+              f"{fresh['clipped_share']:.2f} | {carried['steps']}, {carried['plan_rms_all'] / carried['no_change_rms_all']:.2f}, "
+              f"{carried['action_gap_rms']:.3f}, {carried['clipped_share']:.2f} |")
+    if inverse:
+        print(f"\ninverse model on {inverse['transitions']} dataset transitions: RMS error {inverse['inverse_rms']:.3f} "
+              f"(the mean action: {inverse['mean_action_rms']:.3f}), normalized action units")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "planner": args.planner, "rows": rows}, indent=1))
+        args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "planner": args.planner, "rows": rows,
+                                        "inverse_on_data": inverse}, indent=1))
 
 
 if __name__ == "__main__":

@@ -69,6 +69,8 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     assert row["plan_rms_all"] < row["no_change_rms_all"]  # a trained model predicts a step better than no change
     assert len(row["plan_rms"]) == len(row["no_change_rms"]) == 11  # Hopper's observation
     assert 0 < row["plan_rms_all"] < float("inf") and 0 < row["no_change_rms_all"] < float("inf")
+    # the action taken, I(s, s_plan), against I(s, s_reached): zero only if the plan reached its next state
+    assert all(0 < row[group]["action_gap_rms"] < float("inf") for group in ("fresh", "carried"))
 
 
 def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():

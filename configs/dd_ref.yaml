@@ -26,8 +26,6 @@ defaults:
   - override profile: cpu_dd_ref
   - _self_
 
-run_dir: runs/${task.name}-${profile.name}
-
 dataset:
   normalizer: cdf
 

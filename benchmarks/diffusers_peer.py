@@ -119,7 +119,7 @@ def main(argv=None) -> dict:
         decide["diffusers_peer"] = lambda: pipeline(obs_np, batch_size=M, planning_horizon=H, n_guide_steps=2, scale=0.1)
     times: dict[str, list[float]] = {}
     with torch.no_grad():
-        for i in range(args.warmup + args.repeats):
+        for _ in range(args.warmup + args.repeats):
             for name, fn in decide.items():
                 time_decision(fn, times, name)
     rows = {name: statistics.median(t[args.warmup:]) for name, t in times.items()}

@@ -146,6 +146,8 @@ def test_cdf_normalizer_matches_the_empirical_cdf_and_clamps():
     torch.testing.assert_close(rebuilt.normalize(data), z)
     with pytest.raises(ValueError, match="unknown kind 'minmax'"):
         normalizer_from_state({"kind": "minmax"})
+    with pytest.raises(ValueError, match="3 dims got values whose last dim is 6"):  # reshaping would regroup them
+        norm.normalize(torch.zeros(4, 6))
 
 
 def test_value_targets_on_three_step_toy():

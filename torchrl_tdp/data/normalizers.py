@@ -158,6 +158,8 @@ def _flat_finite(data: torch.Tensor) -> torch.Tensor:
 def _interpolate(x: torch.Tensor, xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
     """Per last-axis dimension ``d``, the piecewise-linear map through ``(xs[d], ys[d])``
     (``[dim, knots]``, nondecreasing) at ``x [..., dim]``, clamped to the knots' range."""
+    if x.shape[-1] != xs.shape[0]:
+        raise ValueError(f"a CDF normalizer of {xs.shape[0]} dims got values whose last dim is {x.shape[-1]}")
     flat = x.reshape(-1, xs.shape[0]).T.to(xs.dtype)
     flat = flat.clamp(xs[:, :1], xs[:, -1:]).contiguous()
     hi = torch.searchsorted(xs, flat, right=True).clamp(1, xs.shape[1] - 1)

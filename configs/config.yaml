@@ -73,6 +73,7 @@ evaluate:
   planners: [tdp, unguided, bc, diffuser]
   episodes: ${profile.eval_episodes}
   planner_episodes: {}   # fewer (or more) episodes for some planners, e.g. {diffuser: 5}; paired on the shared first ones
+  planner_max_steps: {}  # some planners timed on their first N steps only, e.g. {diffuser: 10}: their row has no score
   num_envs: ${profile.eval_envs}
   max_steps: null        # default: the dataset's evaluation episode length
   out_dir: ${run_dir}/eval

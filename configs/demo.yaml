@@ -1,7 +1,7 @@
 # The main job (make demo): the UMaze task whose data sometimes stays on reached goals, so that
-# choosing plans by value has something to choose; 10 evaluation episodes (paired over shared
-# seeds), Diffuser on the first 3 of them (it is 15x slower; 3 envs in its one round). Budget:
-# 15 minutes on 2 CPU cores.
+# choosing plans by value has something to choose; 10 evaluation episodes in one batch of 10 envs
+# (paired over shared seeds); Diffuser timed on its first 10 steps in the same batch (it replans
+# at every step, 15x slower: whole episodes would take most of the budget), not scored.
 defaults:
   - config
   - override task: pointmaze_umaze_dwell
@@ -9,4 +9,5 @@ defaults:
 
 evaluate:
   episodes: 10
-  planner_episodes: {diffuser: 3}
+  num_envs: 10
+  planner_max_steps: {diffuser: 10}

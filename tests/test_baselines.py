@@ -107,8 +107,10 @@ def test_a_run_resumes_from_its_checkpoint_and_refuses_another_algo_config_or_da
     assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["step"] == 20
     steps = [int(line.split(",")[0]) for line in (next(run_dir.glob("csv/*/scalars/train/loss_bc.csv"))).read_text().split()]
     assert steps == [5, 10, 15, 20]  # resumed at 10: no step was trained twice
-    with pytest.raises(ValueError, match="was trained with algo"):
+    with pytest.raises(ValueError, match=r"other algo settings \(algo.actor_lr: 0.0003, not 0.01\)"):
         _run(tmp_path, "bc", "train.steps=30", "algo.actor_lr=1e-2")
+    _run(tmp_path, "bc", "algo.steps=25")  # a longer run of the same settings trains on
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["step"] == 25
     from torchrl_tdp.data.locomotion import generate_locomotion
     generate_locomotion("hopper", "medium", 300, seed=3, dataset_id="tdp/hopper/medium-other-v0", progress=False)
     with pytest.raises(ValueError, match="was trained on minari:tdp/hopper/medium-v0"):

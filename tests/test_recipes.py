@@ -182,6 +182,21 @@ def test_evaluate_writes_table_and_plots(maze_data, tmp_path):
         load_planner(ckpt, "nope")
 
 
+def test_a_planner_timed_on_its_first_steps_has_no_score_and_no_paired_column(maze_data, tmp_path):
+    cfg = config(tmp_path, "train.steps=2", "evaluate.planners=[tdp,unguided,bc,diffuser]", "evaluate.episodes=2",
+                 "+evaluate.planner_max_steps.diffuser=3")
+    train_recipe.train(cfg)
+    results = evaluate_recipe.evaluate(cfg)
+    diffuser = results["diffuser"]
+    assert diffuser["timed_steps"] == 3 and not {"returns", "score_mean", "return_mean"} & set(diffuser)
+    assert diffuser["denoise_steps_per_decision"] == 8 and diffuser["decisions_per_s"] > 0
+    assert len(results["tdp"]["returns"]) == 2  # the others ran whole episodes
+    table = (Path(cfg.evaluate.out_dir) / "table.md").read_text()
+    assert "| diffuser | timed on 3 steps |" in table and "Δ vs diffuser" not in table and "speed-up vs diffuser" in table
+    verdict = demo_recipe.verdict(results)
+    assert "Diffuser was timed on its first 3 steps, not scored" in verdict and "guided vs unguided: Diffuser" not in verdict
+
+
 def test_a_killed_evaluation_resumes_at_its_first_unfinished_round(maze_data, tmp_path):
     rounds2 = ["evaluate.planners=[tdp]", "evaluate.episodes=4", "evaluate.num_envs=2"]
     cfg = config(tmp_path, "train.steps=2", *rounds2)
@@ -414,6 +429,7 @@ def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
     ("profile.horizon=0", "profile.horizon"), ("profile.kappa=3", "num_steps"), ("dataset.discount=0", "dataset.discount"),
     ("dataset.value_horizon=0", "dataset.value_horizon"), ("+evaluate.planner_episodes.nope=3", "planner_episodes.nope"),
     ("+evaluate.planner_episodes.diffuser=0", "planner_episodes.diffuser"), ("guide.apply_to=output", "apply_to"), ("guide.scale=-1", "guide scale"),
+    ("+evaluate.planner_max_steps.diffuser=0", "planner_max_steps.diffuser"), ("+evaluate.planner_max_steps.nope=3", "planner_max_steps.nope"),
     ("dataset.normalizer=minmax", "dataset.normalizer"), ("clip_denoised=0", "clip_denoised"),
 ])
 def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):

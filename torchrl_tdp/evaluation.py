@@ -332,6 +332,18 @@ def evaluate_planner(
     return result
 
 
+SCORE_KEYS = ("returns", "return_mean", "return_se", "ref_scores", "score_mean", "score_se", "episode_length_mean")
+
+
+def timing_only(result: dict[str, Any], max_steps: int) -> dict[str, Any]:
+    """``result`` of episodes cut at ``max_steps`` decisions, kept for its timing alone: the
+    returns of cut episodes are not scores, so they are dropped (no score or paired difference
+    can be read from it); ``timed_steps`` holds ``max_steps``."""
+    kept = {k: v for k, v in result.items() if k not in SCORE_KEYS}
+    kept["timed_steps"] = int(max_steps)
+    return kept
+
+
 def paired_difference(result: dict[str, Any], baseline: dict[str, Any]) -> tuple[float, float]:
     """Mean and standard error of the per-episode differences ``result - baseline``, in score
     units when both have scores (else returns), over the episodes both ran. Both must come from

@@ -28,7 +28,8 @@ init: torch                   # torch: torch's default initialization | corl: CO
 actor_scale_mapping: biased_softplus_1.0   # the TanhNormal's std: softplus biased to 1 at 0 (torchrl's default)
 actor_scale_lb: 0.1
 actor_log_std_offset: 0.0
-steps: 50000
+steps: 100000               # 100k of CORL's 1M: on Hopper medium IQL falls from 42.6 at 10k to 29-32 from 50k on, on
+                             # medium-replay it is level to 70k and 26-28 from 80k (BENCHMARKS.md, baseline curves)
 batch_size: 256
 actor_lr: 3.0e-4
 critic_lr: 3.0e-4

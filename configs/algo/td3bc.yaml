@@ -20,7 +20,8 @@ actor: deterministic
 hidden_sizes: [256, 256]
 critic_hidden_sizes: null     # null: hidden_sizes
 init: torch                   # torch: torch's default initialization | corl: CORL's (configs/algo/cql.yaml)
-steps: 50000
+steps: 100000               # 100k of CORL's 1M: on Hopper medium TD3+BC is level (39-41) from 10k on, on medium-replay it
+                             # rises to 70k (38.2) (BENCHMARKS.md, baseline curves)
 batch_size: 256
 actor_lr: 3.0e-4
 critic_lr: 3.0e-4

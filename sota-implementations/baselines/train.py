@@ -182,9 +182,12 @@ def _resume(cfg: DictConfig, ckpt_path: Path, loss, optimizers: dict, schedule, 
     step, the logger's state). Refused for another algo or dataset, or with kept actors missing."""
     saved = Checkpoint.load(ckpt_path)
     state = saved.training
-    if state.get("algo") != OmegaConf.to_container(cfg.algo, resolve=True):
-        raise ValueError(f"checkpoint {ckpt_path} was trained with algo {state.get('algo')}, not "
-                         f"{OmegaConf.to_container(cfg.algo, resolve=True)}: use another run_dir or train.resume=false")
+    saved_algo, algo = state.get("algo") or {}, OmegaConf.to_container(cfg.algo, resolve=True)
+    differ = sorted(k for k in {*saved_algo, *algo} - {"steps"} if saved_algo.get(k) != algo.get(k))
+    if differ:  # the length alone may change: a finished run resumed with more steps trains on
+        raise ValueError(f"checkpoint {ckpt_path} was trained with other algo settings ("
+                         + ", ".join(f"algo.{k}: {saved_algo.get(k)!r}, not {algo.get(k)!r}" for k in differ)
+                         + "): use another run_dir or train.resume=false")
     saved.check_dataset(ckpt_path, dataset_id, fingerprint, cfg.train.allow_other_dataset)
     saved.require_training_state(ckpt_path, ("optimizers", "rng_state"))
     loss.load_state_dict(saved.models)

@@ -1,7 +1,8 @@
 """The main job (``make demo``): make the demo's dataset, train the ``cpu`` profile, then run
 TDP, its controls (unguided, behaviour cloning) and Diffuser on the same model and print the
 comparison table and a plain verdict. Settings: ``configs/demo.yaml`` (task
-``pointmaze_umaze_dwell``, 10 paired evaluation episodes, Diffuser on the first 3).
+``pointmaze_umaze_dwell``, 10 paired evaluation episodes in one batch, Diffuser timed on its
+first 10 steps).
 
     python sota-implementations/tdp/demo.py            # hydra overrides work as in train.py
 """
@@ -33,11 +34,17 @@ def verdict(results: dict) -> str:
     unit = key.split("_")[0]
     lines = [f"speed-up: TDP makes {speedup:.1f}x Diffuser's decisions per second "
              f"({'at least' if speedup >= 10 else 'LESS than'} 10x)."]
-    mean, se = paired_difference(tdp, diffuser)
-    lines.append(f"TDP vs Diffuser: {unit} {tdp[key]:.1f} vs {diffuser[key]:.1f}, paired difference {mean:+.1f} ± {se:.1f} "
-                 f"({'within' if abs(mean) <= 2 * se else 'beyond'} two standard errors).")
+    if "returns" in diffuser:
+        mean, se = paired_difference(tdp, diffuser)
+        lines.append(f"TDP vs Diffuser: {unit} {tdp[key]:.1f} vs {diffuser[key]:.1f}, paired difference {mean:+.1f} ± "
+                     f"{se:.1f} ({'within' if abs(mean) <= 2 * se else 'beyond'} two standard errors).")
+    else:
+        lines.append(f"TDP vs Diffuser: Diffuser was timed on its first {diffuser['timed_steps']} steps, not scored "
+                     f"(evaluate.planner_max_steps={{}} scores it on whole episodes).")
     if "unguided" in results:
         for name, r in (("TDP", tdp), ("Diffuser", diffuser)):
+            if "returns" not in r:
+                continue
             mean, se = paired_difference(r, results["unguided"])
             beats = mean > 2 * se
             lines.append(f"guided vs unguided: {name} {'BEATS' if beats else 'does NOT beat'} unguided TDP by more than two "
@@ -55,12 +62,15 @@ def verdict(results: dict) -> str:
 def main(cfg: DictConfig) -> None:
     timings = {}
     start = time.perf_counter()
+    print(f"[demo] 1/3 dataset {cfg.dataset.spec} (made here if missing)")
     make_offline_data(cfg, generate_missing=True)
     timings["dataset"] = time.perf_counter() - start
     start = time.perf_counter()
+    print(f"[demo] 2/3 training {cfg.train.steps} steps of batch {cfg.train.batch_size} in {cfg.run_dir}")
     train(cfg)
     timings["train"] = time.perf_counter() - start
     start = time.perf_counter()
+    print(f"[demo] 3/3 evaluation of {', '.join(cfg.evaluate.planners)} on {cfg.evaluate.episodes} episodes")
     results = evaluate(cfg)
     timings["evaluate"] = time.perf_counter() - start
     print("\n[demo] " + verdict(results))

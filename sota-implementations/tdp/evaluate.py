@@ -43,7 +43,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_tdp.envs import close_env  # noqa: E402
-from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference  # noqa: E402
+from torchrl_tdp.evaluation import RoundStore, evaluate_planner, num_batched_envs, paired_difference, timing_only  # noqa: E402
 from torchrl_tdp.files import as_json, atomic_write, write_json_atomic  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
@@ -56,17 +56,19 @@ COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("retur
 def format_table(results: dict[str, dict]) -> str:
     """Markdown table of the paper's columns, with speed-ups against ``diffuser`` and paired
     differences (mean ± se over the shared evaluation episodes) to ``unguided``, ``bc`` and ``diffuser``."""
-    controls = [c for c in ("unguided", "bc", "diffuser") if c in results]
+    controls = [c for c in ("unguided", "bc", "diffuser") if "returns" in results.get(c, {})]
     header = ("| planner | " + " | ".join(c[1] for c in COLUMNS) + " | speed-up vs diffuser | "
               + "".join(f"Δ vs {c} (paired) | " for c in controls))
     lines = [header.rstrip(), "|" + "---|" * (len(COLUMNS) + 2 + len(controls))]
     base = results.get("diffuser", {}).get("decisions_per_s")
     for name, r in results.items():
         cells = [format(r[k], f) if k in r else "-" for k, _, f in COLUMNS]
+        if "timed_steps" in r:
+            cells[0] = f"timed on {r['timed_steps']} steps"
         speedup = f"{r['decisions_per_s'] / base:.1f}x" if base else "-"
         paired = []
         for c in controls:
-            if c == name:
+            if c == name or "returns" not in r:
                 paired.append("-")
                 continue
             mean, se = paired_difference(r, results[c])
@@ -140,18 +142,21 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
     for name, planner in planners.items():
         start = time.perf_counter()
         episodes = cfg.evaluate.planner_episodes.get(name, cfg.evaluate.episodes)
+        steps = min(cfg.evaluate.planner_max_steps.get(name, max_steps), max_steps)  # fewer: a timing-only row
         # no env runs an episode that is thrown away; env i of a round starts where it would in a larger batch
         num_envs = min(cfg.evaluate.num_envs, episodes)
-        env = make_eval_env(trained, num_envs=num_envs, primer_from=planner, max_steps=max_steps)
+        env = make_eval_env(trained, num_envs=num_envs, primer_from=planner, max_steps=steps)
         # what a saved round depends on: the weights, the planner's settings, seeds, envs and where it ran
         key = {"checkpoint_sha256": digest, "planner": OmegaConf.to_container(cfg.planners[name], resolve=True),
-               "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": max_steps,
+               "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": steps,
                "device": str(dist_info.device), "threads": cfg.train.threads}
         store = RoundStore(out_dir / "rounds" / name, key) if cfg.evaluate.resume else None
-        result = evaluate_planner(env, planner, episodes, max_steps, ref, seed=cfg.seed, keep_rollouts=main,
+        result = evaluate_planner(env, planner, episodes, steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,
                                   shard=(dist_info.rank, dist_info.world_size), store=store)
         close_env(env)
+        if steps < max_steps:
+            result = timing_only(result, steps)
         result["seconds"] = time.perf_counter() - start
         results[name] = result
         if not main:
@@ -173,8 +178,8 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
                 snapshots[name] = [(step, np.asarray(plans), np.asarray(states)) for step, plans, states in
                                    curve["snapshots"]]
         write_results()  # each planner's result lands as soon as it exists
-        print(f"[evaluate] {name}: return {result['return_mean']:.1f}, {result['decisions_per_s']:.2f} decisions/s "
-              f"({result['seconds']:.0f}s)")
+        scored = f"return {result['return_mean']:.1f}" if "returns" in result else f"timed on {steps} steps, not scored"
+        print(f"[evaluate] {name}: {scored}, {result['decisions_per_s']:.2f} decisions/s ({result['seconds']:.0f}s)")
     if not main:
         return results
     table = format_table({**earlier, **results})

@@ -134,10 +134,11 @@ def validate_config(cfg: DictConfig) -> None:
                 GuideConfig(**planner.guide)
             except (TypeError, ValueError) as err:
                 raise ValueError(f"config planners.{name}.guide is invalid: {err}") from err
-    for name, episodes in cfg.evaluate.planner_episodes.items():
-        if name not in cfg.planners or not integer(1)[0](episodes):
-            raise ValueError(f"config evaluate.planner_episodes.{name}={episodes!r} is invalid: expected a configured "
-                             f"planner ({sorted(cfg.planners)}) and an integer >= 1")
+    for setting in ("planner_episodes", "planner_max_steps"):
+        for name, value in cfg.evaluate[setting].items():
+            if name not in cfg.planners or not integer(1)[0](value):
+                raise ValueError(f"config evaluate.{setting}.{name}={value!r} is invalid: expected a configured "
+                                 f"planner ({sorted(cfg.planners)}) and an integer >= 1")
     if cfg.loss.layout != "uniform":
         p = cfg.profile
         check_temporal_layout(p.horizon, p.kappa, p.num_steps, 2 if p.states_only else 1)

@@ -1,12 +1,16 @@
-"""Training steps per second of the TDP recipe with each AdamW implementation, A/B in one process.
+"""Training steps per second of the TDP recipe with each AdamW implementation, A/B in one process;
+or, with ``--batch-sizes``, the recipe's step at each batch size.
 
     python benchmarks/train_step.py --task hopper_medium --profile cpu --rounds 6 --steps 30
+    python benchmarks/train_step.py --task pointmaze_umaze_dwell --batch-sizes 32 128 256 512 --threads 2
 
 The recipe's training step (``Update.gradients`` on a segment batch, then the optimizer step) on
 one model, alternating PyTorch's per-tensor AdamW (its CPU default), ``foreach=True`` (the
 recipe's, ``make_optimizer``) and ``fused=True`` round by round, so that every implementation sees
 the same machine load. Prints the median steps/s of each, its ratio to the per-tensor loop, and
-the optimizer step alone in ms. Needs the task's dataset.
+the optimizer step alone in ms. With ``--batch-sizes``: the recipe's step (``foreach``) at each
+batch size, alternated round by round, in ms per step and per sample (``--steps`` is then the
+number of samples per round, at least 3 steps). Needs the task's dataset.
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 
-from utils import LossSum, Update, make_dataset, make_losses, make_offline_data, model_config  # noqa: E402
+from utils import LossSum, Update, make_dataset, make_losses, make_offline_data, make_optimizer, model_config  # noqa: E402
 
 from torchrl_tdp.factory import make_models  # noqa: E402
 
@@ -35,14 +39,19 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--profile", default="cpu")
     parser.add_argument("--rounds", type=int, default=6)
     parser.add_argument("--steps", type=int, default=30, help="training steps per implementation per round")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=None,
+                        help="compare these batch sizes (the recipe's optimizer) instead of the AdamW implementations")
+    parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("config", overrides=[f"task={args.task}", f"profile={args.profile}", "run_dir=/tmp/train_step"])
     data = make_offline_data(cfg)
     dataset = make_dataset(cfg, data)
     models = make_models(model_config(cfg), dataset.obs_dim, dataset.action_dim)
     loss_sum = LossSum(make_losses(cfg, models, dataset.obs_dim, dataset.action_dim))
+    if args.batch_sizes:
+        return _batch_sizes(args, dataset, loss_sum, models, cfg)
     optimizers = {name: torch.optim.AdamW(models.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay,
                                           **kwargs) for name, kwargs in IMPLEMENTATIONS.items()}
     gradients = Update(loss_sum, models, optimizer=None, ema=None, grad_clip=cfg.train.grad_clip).gradients
@@ -71,6 +80,27 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print(f"| AdamW | steps/s ({args.task}, {args.profile}) | vs per-tensor | optimizer step ms |\n|---|---|---|---|")
     for name, row in out.items():
         print(f"| {name} | {row['steps_per_s']:.2f} | {row['ratio']:.2f}x | {row['optimizer_step_ms']:.1f} |")
+    return out
+
+
+def _batch_sizes(args, dataset, loss_sum, models, cfg) -> dict[int, dict[str, float]]:
+    """The recipe's training step at each of ``args.batch_sizes``, alternated round by round."""
+    update = Update(loss_sum, models, make_optimizer(cfg, models), ema=None, grad_clip=cfg.train.grad_clip)
+    steps = {size: max(3, args.steps // size) for size in args.batch_sizes}
+    for size in args.batch_sizes:  # warm-up, not timed
+        update(dataset.buffer.sample(size), 1)
+    ms = {size: [] for size in args.batch_sizes}
+    for _ in range(args.rounds):
+        for size in args.batch_sizes:
+            start = time.perf_counter()
+            for _ in range(steps[size]):
+                update(dataset.buffer.sample(size), 1)
+            ms[size].append(1000 * (time.perf_counter() - start) / steps[size])
+    out = {size: {"ms_per_step": statistics.median(m), "ms_per_sample": statistics.median(m) / size}
+           for size, m in ms.items()}
+    print(f"| batch | ms/step ({args.task}, {args.profile}, {args.threads} threads) | ms/sample |\n|---|---|---|")
+    for size, row in out.items():
+        print(f"| {size} | {row['ms_per_step']:.0f} | {row['ms_per_sample']:.2f} |")
     return out
 
 

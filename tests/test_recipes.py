@@ -636,6 +636,9 @@ def test_the_train_step_benchmark_times_each_adamw_on_the_recipes_training_step(
     out = train_step.main(["--task", "pointmaze_umaze", "--rounds", "1", "--steps", "1"])
     assert set(out) == {"per-tensor", "foreach", "fused"} and out["per-tensor"]["ratio"] == 1.0
     assert all(row["steps_per_s"] > 0 and row["optimizer_step_ms"] > 0 for row in out.values())
+    sizes = train_step.main(["--task", "pointmaze_umaze", "--rounds", "1", "--steps", "8", "--batch-sizes", "2", "4"])
+    assert set(sizes) == {2, 4} and all(row["ms_per_sample"] * size == pytest.approx(row["ms_per_step"])
+                                        for size, row in sizes.items())
 
 
 @pytest.mark.parametrize("override, planner", [("planners.tdp.interval=0", "tdp"), ("planners.unguided.noise_scale=2", "unguided"),

@@ -188,6 +188,8 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("profile.horizon=0", lambda: _train(tmp / "f", "profile.horizon=0"), ("profile.horizon",)),
         ("evaluate.num_envs=0", lambda: _train(tmp / "g", "evaluate.num_envs=0"), ("evaluate.num_envs",)),
         ("evaluate.episodes=0", lambda: _train(tmp / "h", "evaluate.episodes=0"), ("evaluate.episodes",)),
+        ("evaluate.planner_max_steps.diffuser=0", lambda: _train(tmp / "h2", "+evaluate.planner_max_steps.diffuser=0"),
+         ("evaluate.planner_max_steps.diffuser",)),
         ("misspelled Minari id", lambda: _train(tmp / "i", "dataset.spec=minari:does/not/exist-v0"), ("does/not/exist",)),
         ("unknown dataset source", lambda: _train(tmp / "j", "dataset.spec=hf:foo"), ("spec",)),
         # generators

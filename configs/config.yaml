@@ -79,6 +79,7 @@ evaluate:
   out_dir: ${run_dir}/eval
   resume: true           # finished rounds are kept in out_dir/rounds/<planner>: a killed evaluation resumes there
   plot_steps: [0, 10, 50]
+  threads: ${train.threads}  # torch threads of the evaluation (train.threads: the training's)
 
 dataset_loss:            # dataset_loss.py: checkpoints' training losses on datasets (held-out data of the same policies tests overfitting)
   checkpoints: ["${evaluate.checkpoint}"]

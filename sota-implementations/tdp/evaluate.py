@@ -109,7 +109,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict]:
 
 
 def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
-    torch.set_num_threads(cfg.train.threads)
+    torch.set_num_threads(cfg.evaluate.threads)
     seed_everything(cfg.seed)
     main = dist_info.is_main
     out_dir = Path(cfg.evaluate.out_dir)
@@ -149,7 +149,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         # what a saved round depends on: the weights, the planner's settings, seeds, envs and where it ran
         key = {"checkpoint_sha256": digest, "planner": OmegaConf.to_container(cfg.planners[name], resolve=True),
                "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": steps,
-               "device": str(dist_info.device), "threads": cfg.train.threads}
+               "device": str(dist_info.device), "threads": cfg.evaluate.threads}
         store = RoundStore(out_dir / "rounds" / name, key) if cfg.evaluate.resume else None
         result = evaluate_planner(env, planner, episodes, steps, ref, seed=cfg.seed, keep_rollouts=main,
                                   progress=f"evaluate {name}" if main else None,

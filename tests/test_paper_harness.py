@@ -1,6 +1,7 @@
 """The paper reproduction harness (benchmarks/paper): cells, resume, calibration, rendering."""
 import copy
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -119,14 +120,17 @@ def test_table1s_delta_vs_bc_pairs_with_the_higher_scoring_bc(protocol):
                                   ("bc_nll", 1, [60.0, 60.0])]:
         cell = harness.method_cell(protocol, "hopper_medium", seed, method)
         harness.write_json_atomic(cell.path, {"result": {
-            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
+            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps or 20000,
             "checkpoints": list(range(cell.checkpoints or 1))}})
     text = render.render_table1(protocol)
     assert "Δ vs BC: against BC (torchrl BCLoss, likelihood), the higher-scoring BC here." in text
-    delta = {line.split("|")[1].strip(): line.split("|")[5].strip() for line in text.splitlines() if line.startswith("| ")}
+    assert "| BC (torchrl BCLoss, MSE), 20k steps |" in text and "| TDP |" in text  # a baseline row names its steps
+    rows = [line.split("|") for line in text.splitlines() if line.startswith("| ")]
+    rows = [[re.sub(r", \d+k? steps$", "", row[1].strip()), *row[2:]] for row in rows]
+    delta = {row[0]: row[4].strip() for row in rows}
     assert delta["TDP"] == "+15.0 ± 5.0" and delta["BC (torchrl BCLoss, MSE)"] == "-25.0 ± 5.0"
     assert delta["BC (torchrl BCLoss, likelihood)"] == "-"
-    by_seed = {line.split("|")[1].strip(): line.split("|")[3].strip() for line in text.splitlines() if line.startswith("| ")}
+    by_seed = {row[0]: row[2].strip() for row in rows}
     assert by_seed["BC (torchrl BCLoss, likelihood)"] == "40.0 / 60.0" and by_seed["TDP"] == "-"  # one seed: no split
 
 
@@ -134,7 +138,7 @@ def test_model_size_pairs_the_wide_model_with_the_cpu_model_and_the_likelihood_b
     for method, returns in [("bc_nll", [50.0, 70.0]), ("tdp", [40.0, 60.0]), ("tdp_wide", [45.0, 75.0])]:
         cell = harness.method_cell(protocol, "hopper_medium", 1, method)
         harness.write_json_atomic(cell.path, {"result": {
-            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
+            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps or 20000,
             "checkpoints": list(range(cell.checkpoints or 1))}})
     rows = [line.split("|")[1:-1] for line in render.render_model_size(protocol, ["hopper_medium"]).splitlines()
             if line.startswith("| hopper_medium")]
@@ -150,7 +154,7 @@ def test_the_refine_depth_table_pairs_each_depth_with_depth_0_and_the_likelihood
                                   ("tdp_inv@depth=4", "tdp_inv", [45.0, 75.0])]:
         cell = harness.method_cell(protocol, "hopper_medium", 1, method, name)
         harness.write_json_atomic(cell.path, {"result": {
-            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps,
+            "returns": returns, "ref_scores": [0.0, 100.0], "checkpoint_step": cell.steps or 20000,
             "denoise_steps_per_decision": 7.0, "checkpoints": list(range(cell.checkpoints or 1))}})
     rows = {r[3].strip(): [x.strip() for x in r[4:]] for r in
             (line.split("|") for line in render.render_refine_depth(protocol, ["hopper_medium"]).splitlines()

@@ -71,11 +71,12 @@ def _num(value: float | None, fmt: str) -> str:
 
 
 def _trained_steps(p: Pooled | None) -> str:
-    """``, 100k steps`` for a baseline row: the step of each seed's last checkpoint (by seed when they differ)."""
-    steps = [r["checkpoint_step"] for r in p.results if "checkpoint_step" in r] if p else []
-    if not steps:
+    """``, 100k steps`` for a baseline row: the step of each seed's last checkpoint (by seed when they differ; nothing when a seed's
+    is not recorded)."""
+    steps = [r.get("checkpoint_step") for r in p.results] if p else []
+    if not steps or None in steps:
         return ""
-    shown = [f"{step / 1000:g}k" for step in steps]
+    shown = [f"{step // 1000}k" if step >= 1000 and step % 1000 == 0 else str(step) for step in steps]
     return f", {shown[0] if len(set(shown)) == 1 else ' / '.join(shown)} steps"
 
 
@@ -113,7 +114,8 @@ def render_table1(protocol: dict, tasks: list[str] | None = None) -> str:
         for m, p in rows.items():
             episodes = str(p.mean_se()[2]) if p else "-"
             mark = " ‡" if m in other_data else ""
-            name = BEHAVIOUR_NAME if p is not None and "behaviour" in p.results[0] else NAMES.get(m, m) + _trained_steps(p)
+            steps = _trained_steps(p) if protocol["methods"].get(m, {}).get("algo") else ""  # a baseline's length
+            name = BEHAVIOUR_NAME if p is not None and "behaviour" in p.results[0] else NAMES.get(m, m) + steps
             lines.append(
                 f"| {name}{mark} | {_score(p)} | {_by_seed(p)} | {episodes} | {_delta(p, rows.get(bc))} | "
                 f"{_delta(p, rows.get('tdp_unguided'))} | {_delta(p, rows.get('diffuser'))} | "

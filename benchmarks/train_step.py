@@ -18,6 +18,7 @@ import argparse
 import statistics
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -87,15 +88,17 @@ def _batch_sizes(args, dataset, loss_sum, models, cfg) -> dict[int, dict[str, fl
     """The recipe's training step at each of ``args.batch_sizes``, alternated round by round."""
     update = Update(loss_sum, models, make_optimizer(cfg, models), ema=None, grad_clip=cfg.train.grad_clip)
     steps = {size: max(3, args.steps // size) for size in args.batch_sizes}
-    for size in args.batch_sizes:  # warm-up, not timed
-        update(dataset.buffer.sample(size), 1)
     ms = {size: [] for size in args.batch_sizes}
-    for _ in range(args.rounds):
-        for size in args.batch_sizes:
-            start = time.perf_counter()
-            for _ in range(steps[size]):
-                update(dataset.buffer.sample(size), 1)
-            ms[size].append(1000 * (time.perf_counter() - start) / steps[size])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")  # each size asked of the one buffer
+        for size in args.batch_sizes:  # warm-up, not timed
+            update(dataset.buffer.sample(size), 1)
+        for _ in range(args.rounds):
+            for size in args.batch_sizes:
+                start = time.perf_counter()
+                for _ in range(steps[size]):
+                    update(dataset.buffer.sample(size), 1)
+                ms[size].append(1000 * (time.perf_counter() - start) / steps[size])
     out = {size: {"ms_per_step": statistics.median(m), "ms_per_sample": statistics.median(m) / size}
            for size, m in ms.items()}
     print(f"| batch | ms/step ({args.task}, {args.profile}, {args.threads} threads) | ms/sample |\n|---|---|---|")

@@ -200,7 +200,7 @@ def test_the_replay_buffer_standardizes_observations_and_scales_rewards(hopper_d
     ("algo=cql algo.alpha_lr=0", "algo.alpha_lr"), ("algo.reward_multiplier=0", "algo.reward_multiplier"),
     ("algo.hidden_sizes=[]", "algo.hidden_sizes"), ("train.steps=0", "train.steps"),
     ("algo.reward_normalization=max", "reward_normalization"), ("evaluate.checkpoints=0", "evaluate.checkpoints"),
-    ("evaluate.checkpoints=21", "reach back past step 0"), ("algo=cql algo.penalty=paper", "algo.penalty"),
+    ("evaluate.checkpoints=41", "reach back past step 0"), ("algo=cql algo.penalty=paper", "algo.penalty"),
 ])
 def test_bad_settings_are_refused_by_name(override, message):
     overrides = override.split() if override.startswith("algo=") else ["algo=iql", override]

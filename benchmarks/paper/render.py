@@ -71,8 +71,8 @@ def _num(value: float | None, fmt: str) -> str:
 
 
 def _trained_steps(p: Pooled | None) -> str:
-    """``, 100k steps`` for a baseline row: the step of each seed's last checkpoint (by seed when they differ; nothing when a seed's
-    is not recorded)."""
+    """``, 100k steps`` for a baseline row: each seed's last checkpoint step (by seed when they differ;
+    nothing when a seed's is not recorded)."""
     steps = [r.get("checkpoint_step") for r in p.results] if p else []
     if not steps or None in steps:
         return ""

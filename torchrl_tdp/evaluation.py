@@ -223,6 +223,10 @@ def summarize_rounds(records: Sequence[dict[str, Any]], ref_scores: tuple[float,
     return result
 
 
+# what _return_stats writes, and summarize_rounds' episode length: the keys a cut episode cannot give
+SCORE_KEYS = ("returns", "return_mean", "return_se", "ref_scores", "score_mean", "score_se", "episode_length_mean")
+
+
 def _return_stats(returns: Sequence[float], ref_scores: tuple[float, float] | None) -> dict[str, Any]:
     """Episodes, per-episode ``returns``, their mean and standard error, and the same in
     normalized score (0-100) when ``ref_scores`` are given."""
@@ -330,9 +334,6 @@ def evaluate_planner(
     if keep_rollouts:
         result["rollouts"] = rollouts
     return result
-
-
-SCORE_KEYS = ("returns", "return_mean", "return_se", "ref_scores", "score_mean", "score_se", "episode_length_mean")
 
 
 def timing_only(result: dict[str, Any], max_steps: int) -> dict[str, Any]:

@@ -44,7 +44,7 @@ def protocol(tmp_path, monkeypatch):
 
 def test_table_cells_cover_the_protocol(protocol):
     cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])}
-    assert len(cells) == 1 + 3 * 5  # the automatic TDP and three methods at five intervals (n <= H = 20)
+    assert len(cells) == 1 + 4 * 5  # the automatic TDP and four methods at five intervals (n <= H = 20)
     longest = max(harness.load_protocol()["tables"]["fig3"]["intervals"])
     assert longest <= harness._profile("cpu")["horizon"] and longest <= harness._profile("cpu_dd")["horizon"] - 1
     assert "diffuser@n=1" not in cells and cells["diffuser"].planner == "diffuser"  # n = 1 is Table 1's Diffuser
@@ -473,6 +473,17 @@ def test_a_baseline_method_with_overrides_trains_in_its_own_run_dir(protocol):
     assert "/baselines/hopper_medium-cql_per_state-s0 " in command  # its run dir named by the method
     assert command.endswith("algo.penalty=per_state logger.backend=csv") and "algo.penalty" not in plain
     assert "hopper_medium-cql-s0" in plain
+
+
+def test_a_planner_method_with_its_own_entry_config_trains_and_evaluates_with_it(protocol):
+    cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "fig3", ["hopper_medium"])}
+    dd_ref, dd = cells["dd_ref@n=4"], cells["dd@n=4"]
+    assert dd_ref.config == "dd_ref" and dd.config == "config" and dd_ref.profile == "cpu_dd_ref"
+    runner = harness.Runner(harness.load_protocol(), dry_run=True)
+    _, (train, evaluate) = runner._planner(dd_ref)
+    for command in (train, evaluate):  # the model is trained and evaluated by the same entry config
+        assert " --config-name dd_ref task=hopper_medium profile=cpu_dd_ref " in command
+    assert "planners.dd.replan_interval=4" in evaluate and "--config-name" not in runner._planner(dd)[1][-1]
 
 
 def test_the_dataset_cell_is_the_mean_and_standard_error_of_the_datasets_own_episodes(maze_data):

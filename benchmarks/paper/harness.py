@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 RUNS = ROOT / "runs" / "paper"
+FIG3_DD = ("dd", "dd_ref")  # Fig. 3's Decision Diffusers: the shared-model variant and the reference settings
 TABLES = ("table1", "fig3", "table2", "fig5", "table4", "temperature", "model_size", "refine_depth")
 
 
@@ -57,8 +58,8 @@ def load_paper_numbers(path: Path = HERE / "paper_numbers.yaml") -> dict[str, An
 class Cell:
     """One number of a table. ``name`` is the method, with ``@variant`` for a sweep point.
 
-    ``planner`` + ``profile``: evaluate ``planner`` of ``configs/config.yaml`` on the model of
-    (``task``, ``profile``, ``seed``) with hydra ``overrides``; ``calibrated``: the criterion whose
+    ``planner`` + ``profile``: evaluate ``planner`` of the entry config ``configs/<config>.yaml`` on the
+    model of (``task``, ``profile``, ``seed``), trained with the same entry config, with hydra ``overrides``; ``calibrated``: the criterion whose
     calibrated threshold it gets (``quantile``: which one). ``algo``: a torchrl baseline.
     ``data``: the dataset's own returns. ``calibrate``: a calibration run of that criterion.
     ``calibration_overrides``: planner overrides the calibration run shares with the cell (its threshold
@@ -81,6 +82,7 @@ class Cell:
     calibration_overrides: tuple[str, ...] = ()
     steps: int | None = None
     checkpoints: int | None = None
+    config: str = "config"
 
     @property
     def id(self) -> str:
@@ -120,7 +122,8 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
                 calibrated=spec.get("calibrated"), algo=spec.get("algo"), data=bool(spec.get("data")),
                 quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None,
                 steps=planner_steps(protocol, task) if spec.get("profile") else None,
-                checkpoints=protocol["evaluate"]["baseline_checkpoints"] if spec.get("algo") else None)
+                checkpoints=protocol["evaluate"]["baseline_checkpoints"] if spec.get("algo") else None,
+                config=spec.get("config", "config"))
     fields = {**asdict(cell), "overrides": (*spec.get("overrides", ()), *overrides), **changes}
     return Cell(**fields)
 
@@ -160,12 +163,12 @@ def _cells_of(protocol: dict, table: str, spec: dict, task: str, seed: int) -> l
     if table == "fig3":
         out = [cell("tdp")]
         for n in spec["intervals"]:
-            if n == 1:  # replanning every step is Table 1's Diffuser and DD
-                out += [cell("diffuser"), cell("dd")]
+            if n == 1:  # replanning every step is Table 1's Diffuser and DDs
+                out += [cell("diffuser"), *(cell(dd) for dd in FIG3_DD)]
             else:
                 out += [cell("diffuser", fig3_name("diffuser", n), [f"planners.diffuser_interval.replan_interval={n}"],
                              planner="diffuser_interval"),
-                        cell("dd", fig3_name("dd", n), [f"planners.dd.replan_interval={n}"])]
+                        *(cell(dd, fig3_name(dd, n), [f"planners.dd.replan_interval={n}"]) for dd in FIG3_DD)]
             out.append(cell("tdp", fig3_name("tdp_fixed", n), ["planners.tdp.replan=interval", f"planners.tdp.interval={n}"],
                             calibrated=None, quantile=None))
         return out
@@ -241,7 +244,7 @@ def decided_without(protocol: dict, cell: Cell) -> str | None:
 
 
 def fig3_name(method: str, n: int) -> str:
-    """The cell name of ``method`` (diffuser, dd, tdp_fixed) replanning every ``n`` steps in Fig. 3."""
+    """The cell name of ``method`` (diffuser, dd, dd_ref, tdp_fixed) replanning every ``n`` steps in Fig. 3."""
     return method if n == 1 and method != "tdp_fixed" else f"{method}@n={n}"
 
 
@@ -453,7 +456,7 @@ class Runner:
                              f"{cell.task}: its cells would be stale; move it away or raise train.planner_steps")
         elif trained == steps:
             return [], []
-        return [], [self._exec(["sota-implementations/tdp/train.py", *common, f"seed={cell.seed}",
+        return [], [self._exec([*_script("train.py", cell), *common, f"seed={cell.seed}",
                                 f"train.steps={steps}", f"train.threads={self.protocol['train']['threads']}", *start])]
 
     def _planner(self, cell: Cell) -> tuple[dict, list[str]]:
@@ -472,7 +475,7 @@ class Runner:
             if cell.calibrated is not None:
                 overrides.append(f"planners.{cell.planner}.threshold={self.threshold(cell)}")
         evaluate = self._exec([
-            "sota-implementations/tdp/evaluate.py", *common, f"seed={seed}", f"evaluate.planners=[{cell.planner}]",
+            *_script("evaluate.py", cell), *common, f"seed={seed}", f"evaluate.planners=[{cell.planner}]",
             f"evaluate.episodes={episodes}", f"evaluate.num_envs={self.protocol['evaluate']['num_envs']}",
             "evaluate.planner_episodes={}", f"evaluate.out_dir={self._rel(out_dir)}",
             f"train.threads={self.protocol['evaluate']['threads']}", *checkpoint, *overrides])
@@ -498,6 +501,11 @@ class Runner:
         if payload.get("dataset_fingerprint"):  # the data the model or policy trained on
             result["dataset_fingerprint"] = payload["dataset_fingerprint"]
         return result
+
+
+def _script(name: str, cell: Cell) -> list[str]:
+    """``sota-implementations/tdp/<name>`` and the ``--config-name`` of the cell's entry config (none for ``config``)."""
+    return [f"sota-implementations/tdp/{name}", *(["--config-name", cell.config] if cell.config != "config" else [])]
 
 
 class _Busy(Exception):

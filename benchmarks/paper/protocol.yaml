@@ -30,7 +30,8 @@ seeds:                        # training seeds per task; every cell of a seed is
 # evaluated with evaluate.py); algo: a torchrl baseline (sota-implementations/baselines);
 # data: the dataset's own mean normalized return. overrides: hydra overrides of the method's
 # recipe (a baseline's train.py; its run dir is named by the method). calibrated: the replanning criterion whose
-# calibrated threshold (main_quantile) the planner gets.
+# calibrated threshold (main_quantile) the planner gets. config: a planner's entry config (configs/<config>.yaml,
+# default config), for its model's training and its evaluation.
 methods:
   data: {data: true}
   bc: {algo: bc}
@@ -40,7 +41,8 @@ methods:
   iql: {algo: iql}
   td3bc: {algo: td3bc}
   diffuser: {profile: cpu, planner: diffuser}
-  dd: {profile: cpu_dd, planner: dd}
+  dd: {profile: cpu_dd, planner: dd}             # the shared-model variant (x0, mixed layouts, temperature 1)
+  dd_ref: {config: dd_ref, profile: cpu_dd_ref, planner: dd}   # DD at its reference settings (configs/dd_ref.yaml)
   tdp: {profile: cpu, planner: tdp, calibrated: value}
   tdp_unguided: {profile: cpu, planner: unguided, calibrated: value}
   tdp_bc: {profile: cpu, planner: bc, calibrated: value}
@@ -53,7 +55,7 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium, walker2d_medium_replay,
             walker2d_medium_expert, halfcheetah_medium, halfcheetah_medium_replay, halfcheetah_medium_expert,
             pointmaze_umaze, pointmaze_medium]
-    methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, tdp, tdp_inv]
+    methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, dd_ref, tdp, tdp_inv]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
     intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover

@@ -30,7 +30,8 @@ NAMES = {
     "cql": "CQL (torchrl CQLLoss)", "cql_per_state": "CQL, the paper's per-state penalty (CQLLoss subclass)",
     "iql": "IQL (torchrl IQLLoss)", "td3bc": "TD3+BC (torchrl TD3BCLoss)",
     "tdp_bc": "control: one unguided TDP sample (M = 1)", "tdp_unguided": "control: TDP without guidance",
-    "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser", "tdp": "TDP", "tdp_inv": "TDP_Inv",
+    "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser (cpu_dd: x0, mixed layouts)",
+    "dd_ref": "Decision Diffuser, reference settings (dd_ref)", "tdp": "TDP", "tdp_inv": "TDP_Inv",
     "tdp_all": "TDP_All (all M carried)", "tdp_best": "TDP_Best (best 1 carried)",
     "warm_start": "Warm-Start", "tree_warm_start": "Tree-Warm-Start", "ddim": "DDIM",
     "tdp_wide": "TDP (cpu_wide)", "tdp_wide_unguided": "control: TDP without guidance (cpu_wide)",
@@ -227,12 +228,14 @@ def render_fig3(protocol: dict, tasks: list[str] | None = None) -> str:
              "|---|---|" + "---|" * (len(ns) + 1)]
     for task in tasks:
         auto = _score(pooled.get((task, "tdp")))
-        for method, label in (("diffuser", "Diffuser"), ("dd", "Decision Diffuser"), ("tdp_fixed", "TDP, fixed n")):
+        for method, label in (("diffuser", "Diffuser"), ("dd", "Decision Diffuser (cpu_dd)"),
+                              ("dd_ref", "Decision Diffuser (dd_ref)"), ("tdp_fixed", "TDP, fixed n")):
             cells = [_score(pooled.get((task, fig3_name(method, n)))) for n in ns]
             lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {auto} |")
 
     def draw(ax, task):
-        for method, label, color in (("diffuser", "Diffuser", "C0"), ("dd", "DD", "C1"), ("tdp_fixed", "TDP fixed n", "C2")):
+        for method, label, color in (("diffuser", "Diffuser", "C0"), ("dd", "DD (cpu_dd)", "C1"),
+                                     ("dd_ref", "DD (dd_ref)", "C3"), ("tdp_fixed", "TDP fixed n", "C2")):
             points = [(n, pooled[(task, fig3_name(method, n))]) for n in ns if (task, fig3_name(method, n)) in pooled]
             if points:  # one colour per method in every panel, whichever methods a panel has
                 ax.errorbar([n for n, _ in points], [p.mean_se()[0] for _, p in points],

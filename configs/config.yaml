@@ -80,6 +80,9 @@ evaluate:
   resume: true           # finished rounds are kept in out_dir/rounds/<planner>: a killed evaluation resumes there
   plot_steps: [0, 10, 50]
   threads: ${train.threads}  # torch threads of the evaluation (train.threads: the training's)
+  exploration: random    # random: fresh noise every decision | deterministic: torchrl's ExplorationType.DETERMINISTIC,
+                         # every decision draws the same noise (each planner's deterministic_seed): a planner then
+                         # acts as a fixed function of what it observes and carries
 
 dataset_loss:            # dataset_loss.py: checkpoints' training losses on datasets (held-out data of the same policies tests overfitting)
   checkpoints: ["${evaluate.checkpoint}"]

@@ -197,6 +197,25 @@ def test_a_planner_timed_on_its_first_steps_has_no_score_and_no_paired_column(ma
     assert "Diffuser was timed on its first 3 steps, not scored" in verdict and "guided vs unguided: Diffuser" not in verdict
 
 
+def test_a_deterministic_evaluation_draws_the_same_noise_each_decision_and_reuses_no_random_round(maze_data, tmp_path,
+                                                                                                   capsys, monkeypatch):
+    from torchrl_tdp.planners.base import DiffusionPlannerBase
+
+    cfg = config(tmp_path, "train.steps=2", "evaluate.planners=[diffuser]", "evaluate.episodes=2")
+    train_recipe.train(cfg)
+    drawn = []  # each Diffuser decision draws its plan's initial noise once
+    noise = DiffusionPlannerBase._noise
+    monkeypatch.setattr(DiffusionPlannerBase, "_noise", lambda self, *shape, like: drawn.append(noise(
+        self, *shape, like=like)) or drawn[-1])
+    evaluate_recipe.evaluate(cfg)
+    assert not torch.equal(drawn[0], drawn[1])  # random: fresh noise every decision
+    drawn.clear()
+    capsys.readouterr()
+    evaluate_recipe.evaluate(OmegaConf.merge(cfg, {"evaluate": {"exploration": "deterministic"}}))
+    assert torch.equal(drawn[0], drawn[1]) and torch.equal(drawn[1], drawn[-1])  # the same noise at every decision
+    assert "was written for other settings: running round 0 again" in capsys.readouterr().out
+
+
 def test_a_killed_evaluation_resumes_at_its_first_unfinished_round(maze_data, tmp_path):
     rounds2 = ["evaluate.planners=[tdp]", "evaluate.episodes=4", "evaluate.num_envs=2"]
     cfg = config(tmp_path, "train.steps=2", *rounds2)
@@ -431,6 +450,7 @@ def test_unwritable_out_dir_fails_before_any_rollout(maze_data, tmp_path):
     ("+evaluate.planner_episodes.diffuser=0", "planner_episodes.diffuser"), ("guide.apply_to=output", "apply_to"), ("guide.scale=-1", "guide scale"),
     ("+evaluate.planner_max_steps.diffuser=0", "planner_max_steps.diffuser"), ("+evaluate.planner_max_steps.nope=3", "planner_max_steps.nope"),
     ("dataset.normalizer=minmax", "dataset.normalizer"), ("clip_denoised=0", "clip_denoised"),
+    ("evaluate.exploration=greedy", "evaluate.exploration"),
 ])
 def test_bad_settings_are_refused_before_any_work(tmp_path, override, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):

@@ -106,6 +106,7 @@ TDP_RULES: dict[str, Rule] = {
     "train.lr": number(0, math.inf, low_open=True), "train.weight_decay": number(0, math.inf),
     "train.grad_clip": number(0, math.inf, low_open=True), "train.ema_decay": number(0, 1),
     "train.ema_every": integer(1), "train.ema_start": integer(0), "evaluate.threads": integer(1),
+    "evaluate.exploration": one_of("random", "deterministic"),
     "loss.layout": one_of(*LAYOUTS), "loss.uniform_prob": number(0, 1),
     "loss.crop_prob": number(0, 1), "loss.action_weight": number(0, 1e6), "loss.condition_dropout": number(0, 1),
     "task.returns_scale": number(0, 1e9, low_open=True), "dataset.discount": number(0, 1, low_open=True),

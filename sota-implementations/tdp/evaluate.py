@@ -12,7 +12,8 @@ settings, a killed evaluation resumes at its first unfinished round (``evaluate.
 runs every round again), and a finished one reports and replots from what it kept (the plotted
 episode is kept in ``<out_dir>/curves/<planner>.json``). One evaluation at a time holds
 ``out_dir`` (a second one is refused); ``results.json`` is merged, not replaced: the results of
-planners evaluated earlier on the same checkpoint stay.
+planners evaluated earlier on the same checkpoint stay. ``evaluate.exploration=deterministic``
+evaluates under torchrl's ``ExplorationType.DETERMINISTIC``: every decision draws the same noise.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -48,6 +50,7 @@ from torchrl_tdp.files import as_json, atomic_write, write_json_atomic  # noqa: 
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
+EXPLORATION = {"random": ExplorationType.RANDOM, "deterministic": ExplorationType.DETERMINISTIC}
 COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("return_mean", "return", ".1f"),
            ("decisions_per_s", "decisions/s", ".2f"), ("decision_latency_s", "latency (s)", ".4f"),
            ("denoise_steps_per_decision", "calls/decision", ".2f"), ("replan_interval", "replan interval", ".1f")]
@@ -149,11 +152,12 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
         # what a saved round depends on: the weights, the planner's settings, seeds, envs and where it ran
         key = {"checkpoint_sha256": digest, "planner": OmegaConf.to_container(cfg.planners[name], resolve=True),
                "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": steps,
-               "device": str(dist_info.device), "threads": cfg.evaluate.threads}
+               "device": str(dist_info.device), "threads": cfg.evaluate.threads, "exploration": cfg.evaluate.exploration}
         store = RoundStore(out_dir / "rounds" / name, key) if cfg.evaluate.resume else None
-        result = evaluate_planner(env, planner, episodes, steps, ref, seed=cfg.seed, keep_rollouts=main,
-                                  progress=f"evaluate {name}" if main else None,
-                                  shard=(dist_info.rank, dist_info.world_size), store=store)
+        with set_exploration_type(EXPLORATION[cfg.evaluate.exploration]):
+            result = evaluate_planner(env, planner, episodes, steps, ref, seed=cfg.seed, keep_rollouts=main,
+                                      progress=f"evaluate {name}" if main else None,
+                                      shard=(dist_info.rank, dist_info.world_size), store=store)
         close_env(env)
         if steps < max_steps:
             result = timing_only(result, steps)

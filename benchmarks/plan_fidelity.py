@@ -71,7 +71,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
         kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
         settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
     # per group of steps (acted on a fresh plan or a carried one): squared errors [obs_dim] of the plan and of no change
-    sums = {group: [0.0, 0.0, 0, 0.0, 0.0] for group in ("fresh", "carried")}
+    sums = {group: [0.0, 0.0, 0, 0.0, 0.0, 0.0] for group in ("fresh", "carried")}
     first_sq, lengths, returns = 0.0, [], []
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
@@ -101,6 +101,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
             sums[group][2] += int(mask.sum())
             sums[group][3] += float(action_gap_sq[mask].sum())
             sums[group][4] += float(clipped[mask].sum())
+            sums[group][5] += float(((acted_on[:, 1] - obs)[mask] ** 2).sum())
         lengths.append(obs.shape[0])
         returns.append(float(td["next", "reward"].sum()))
         close_env(env)
@@ -108,8 +109,8 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
     steps, dim, act_dim = sum(lengths), planner.obs_dim, planner.action_dim
     by_plan = {group: {"steps": n, "plan_rms_all": _rms(float(p.sum()), n * dim),
                        "no_change_rms_all": _rms(float(q.sum()), n * dim), "action_gap_rms": _rms(g, n * act_dim),
-                       "clipped_share": c / (n * act_dim) if n else float("nan")}
-               for group, (p, q, n, g, c) in sums.items()}
+                       "clipped_share": c / (n * act_dim) if n else float("nan"), "planned_step_rms_all": _rms(j, n * dim)}
+               for group, (p, q, n, g, c, j) in sums.items()}
     return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
             "returns": returns, "steps": steps, "plan_rms": (plan_sq / steps).sqrt().tolist(),
             "no_change_rms": (still_sq / steps).sqrt().tolist(),
@@ -140,15 +141,15 @@ def main() -> None:
     inverse = inverse_error_on_data(args.checkpoint)
     print(f"{args.planner} on {args.checkpoint} {overrides or ''} (normalized units; ratio < 1: the plan predicts the "
           "next state better than no change)\n\n| interval | steps | episode lengths | returns | plan RMS | no-change RMS "
-          "| ratio | fresh plans: steps, ratio, action gap, clipped | carried plans: steps, ratio, action gap, clipped |\n"
-          "|---|---|---|---|---|---|---|---|---|")
+          "| ratio | fresh plans: steps, ratio, planned / real step, action gap, clipped | carried plans: steps, ratio, "
+          "planned / real step, action gap, clipped |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fresh, carried = r["fresh"], r["carried"]
         print(f"| {r['interval'] or 'own'} | {r['steps']} | {r['episode_lengths']} | {[round(x) for x in r['returns']]} "
-              f"| {r['plan_rms_all']:.3f} | {r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} "
-              f"| {fresh['steps']}, {fresh['plan_rms_all'] / fresh['no_change_rms_all']:.2f}, {fresh['action_gap_rms']:.3f}, "
-              f"{fresh['clipped_share']:.2f} | {carried['steps']}, {carried['plan_rms_all'] / carried['no_change_rms_all']:.2f}, "
-              f"{carried['action_gap_rms']:.3f}, {carried['clipped_share']:.2f} |")
+              f"| {r['plan_rms_all']:.3f} | {r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} | "
+              + " | ".join(f"{g['steps']}, {g['plan_rms_all'] / g['no_change_rms_all']:.2f}, "
+                           f"{g['planned_step_rms_all'] / g['no_change_rms_all']:.2f}, {g['action_gap_rms']:.3f}, "
+                           f"{g['clipped_share']:.2f}" for g in (fresh, carried)) + " |")
     if inverse:
         print(f"\ninverse model on {inverse['transitions']} dataset transitions: RMS error {inverse['inverse_rms']:.3f} "
               f"(the mean action: {inverse['mean_action_rms']:.3f}), normalized action units")

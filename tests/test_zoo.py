@@ -71,6 +71,10 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     assert 0 < row["plan_rms_all"] < float("inf") and 0 < row["no_change_rms_all"] < float("inf")
     # the action taken, I(s, s_plan), against I(s, s_reached): zero only if the plan reached its next state
     assert all(0 < row[group]["action_gap_rms"] < float("inf") for group in ("fresh", "carried"))
+    # the planned step from the observed state: the two groups' squared steps add up to the plan's whole error budget
+    fresh, carried = row["fresh"], row["carried"]
+    planned = (fresh["planned_step_rms_all"] ** 2 * fresh["steps"] + carried["planned_step_rms_all"] ** 2 * carried["steps"])
+    assert 0 < planned / row["steps"] <= (row["plan_rms_all"] + row["no_change_rms_all"]) ** 2  # triangle inequality
 
 
 def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():

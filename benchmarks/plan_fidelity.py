@@ -43,6 +43,23 @@ def _rms(sum_sq: float, count: int) -> float:
     return (sum_sq / count) ** 0.5 if count else float("nan")
 
 
+def dataset_states(checkpoint: str, stride: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
+    """The checkpoint's dataset states in its normalized units: every ``stride``-th one (the reference
+    ``[n, obs]`` a visited state is measured against) and the ones between (held out, ``[m, obs]``)."""
+    bundle, _, obs_norm, _ = load_trained(checkpoint)
+    obs = obs_norm.normalize(flat_steps(load_offline_data(bundle.trained_on.dataset_id))["observation"].float())
+    held_out = torch.ones(obs.shape[0], dtype=torch.bool)
+    held_out[::stride] = False
+    return obs[::stride], obs[held_out]
+
+
+def distance_to_data(states: torch.Tensor, reference: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+    """Each state's distance ``[N]`` to its nearest reference state, RMS over dimensions."""
+    parts = [torch.cdist(block, reference, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values
+             for block in states.split(chunk)]
+    return torch.cat(parts) / states.shape[-1] ** 0.5
+
+
 def inverse_error_on_data(checkpoint: str, max_transitions: int = 50_000) -> dict:
     """The inverse model's RMS error on the first ``max_transitions`` within-episode transitions of
     the checkpoint's dataset, in normalized action units, and the mean-action guess's ({} without one)."""
@@ -60,18 +77,20 @@ def inverse_error_on_data(checkpoint: str, max_transitions: int = 50_000) -> dic
 
 
 def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes: int, seed: int, max_steps: int,
-             overrides: dict[str, Any] | None = None) -> dict:
+             overrides: dict[str, Any] | None = None, reference: torch.Tensor | None = None) -> dict:
     """RMS errors ``[obs_dim]`` of the plan's next state and of the current state against the
     reached next state (normalized units), over every step of ``episodes`` episodes, with the
     overall RMS split by whether the step's plan was fresh; ``interval=None`` keeps the planner's
     own replanning. The plan is the one the step's action came from (the planner's outgoing
-    state): its first state is the observation, so ``first_state_rms_all`` is 0."""
+    state): its first state is the observation, so ``first_state_rms_all`` is 0. With ``reference``
+    (dataset states, :func:`dataset_states`), also each group's mean distance of the visited states
+    to the data (:func:`distance_to_data`)."""
     settings = dict(overrides or {})
     if interval is not None:
         kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
         settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
     # per group of steps (acted on a fresh plan or a carried one): squared errors [obs_dim] of the plan and of no change
-    sums = {group: [0.0, 0.0, 0, 0.0, 0.0, 0.0] for group in ("fresh", "carried")}
+    sums = {group: [0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0] for group in ("fresh", "carried")}
     first_sq, lengths, returns = 0.0, [], []
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
@@ -94,6 +113,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
                 action_gap_sq = (planned_action - planner.inverse_dynamics(obs, reached)).pow(2).sum(-1)
                 raw = planner.action_normalizer.unnormalize(planned_action)
                 clipped = ((raw < planner.action_low) | (raw > planner.action_high)).float().sum(-1)
+        off_data = distance_to_data(obs, reference) if reference is not None else torch.zeros(obs.shape[0])
         fresh = td["planner", "replanned"].reshape(-1).bool()
         for group, mask in (("fresh", fresh), ("carried", ~fresh)):
             sums[group][0] += step_plan_sq[mask].sum(0)
@@ -102,6 +122,7 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
             sums[group][3] += float(action_gap_sq[mask].sum())
             sums[group][4] += float(clipped[mask].sum())
             sums[group][5] += float(((acted_on[:, 1] - obs)[mask] ** 2).sum())
+            sums[group][6] += float(off_data[mask].sum())
         lengths.append(obs.shape[0])
         returns.append(float(td["next", "reward"].sum()))
         close_env(env)
@@ -109,8 +130,9 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
     steps, dim, act_dim = sum(lengths), planner.obs_dim, planner.action_dim
     by_plan = {group: {"steps": n, "plan_rms_all": _rms(float(p.sum()), n * dim),
                        "no_change_rms_all": _rms(float(q.sum()), n * dim), "action_gap_rms": _rms(g, n * act_dim),
-                       "clipped_share": c / (n * act_dim) if n else float("nan"), "planned_step_rms_all": _rms(j, n * dim)}
-               for group, (p, q, n, g, c, j) in sums.items()}
+                       "clipped_share": c / (n * act_dim) if n else float("nan"), "planned_step_rms_all": _rms(j, n * dim),
+                       **({"distance_to_data": d / n if n else float("nan")} if reference is not None else {})}
+               for group, (p, q, n, g, c, j, d) in sums.items()}
     return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
             "returns": returns, "steps": steps, "plan_rms": (plan_sq / steps).sqrt().tolist(),
             "no_change_rms": (still_sq / steps).sqrt().tolist(),
@@ -136,27 +158,31 @@ def main() -> None:
         parser.error("need --episodes >= 1, --max-steps >= 2 and intervals >= 1")
     torch.set_num_threads(args.threads)
     overrides = planner_overrides(args.set, args.planner)
-    rows = [fidelity(args.checkpoint, args.planner, n, args.episodes, args.seed, args.max_steps, overrides)
+    reference, held_out = dataset_states(args.checkpoint)
+    sample = held_out[torch.randperm(held_out.shape[0], generator=torch.Generator().manual_seed(0))[:2000]]
+    data_own = float(distance_to_data(sample, reference).mean())  # how far the data's own states lie from the reference
+    rows = [fidelity(args.checkpoint, args.planner, n, args.episodes, args.seed, args.max_steps, overrides, reference)
             for n in (args.intervals or [None])]
     inverse = inverse_error_on_data(args.checkpoint)
     print(f"{args.planner} on {args.checkpoint} {overrides or ''} (normalized units; ratio < 1: the plan predicts the "
           "next state better than no change)\n\n| interval | steps | episode lengths | returns | plan RMS | no-change RMS "
-          "| ratio | fresh plans: steps, ratio, planned / real step, action gap, clipped | carried plans: steps, ratio, "
-          "planned / real step, action gap, clipped |\n|---|---|---|---|---|---|---|---|---|")
+          "| ratio | fresh plans: steps, ratio, planned / real step, action gap, clipped, distance to data | carried plans: "
+          "steps, ratio, planned / real step, action gap, clipped, distance to data |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fresh, carried = r["fresh"], r["carried"]
         print(f"| {r['interval'] or 'own'} | {r['steps']} | {r['episode_lengths']} | {[round(x) for x in r['returns']]} "
               f"| {r['plan_rms_all']:.3f} | {r['no_change_rms_all']:.3f} | {r['plan_rms_all'] / r['no_change_rms_all']:.2f} | "
               + " | ".join(f"{g['steps']}, {g['plan_rms_all'] / g['no_change_rms_all']:.2f}, "
                            f"{g['planned_step_rms_all'] / g['no_change_rms_all']:.2f}, {g['action_gap_rms']:.3f}, "
-                           f"{g['clipped_share']:.2f}" for g in (fresh, carried)) + " |")
+                           f"{g['clipped_share']:.2f}, {g['distance_to_data']:.3f}" for g in (fresh, carried)) + " |")
+    print(f"\nheld-out dataset states' distance to data (the scale of 'distance to data'): {data_own:.3f}")
     if inverse:
         print(f"\ninverse model on {inverse['transitions']} dataset transitions: RMS error {inverse['inverse_rms']:.3f} "
               f"(the mean action: {inverse['mean_action_rms']:.3f}), normalized action units")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "planner": args.planner, "rows": rows,
-                                        "inverse_on_data": inverse}, indent=1))
+                                        "inverse_on_data": inverse, "held_out_distance_to_data": data_own}, indent=1))
 
 
 if __name__ == "__main__":

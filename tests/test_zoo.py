@@ -54,15 +54,19 @@ def test_tdp_evaluate_reads_planner_overrides_and_refuses_others():
         planner_overrides(["planners.diffuser.stride=2"], "tdp")
 
 
-def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
+def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached(hopper_data):
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from plan_fidelity import fidelity
+    from plan_fidelity import dataset_states, distance_to_data, fidelity
 
     entry = read_manifest()["models"]["hopper_medium-cpu_dd-s0"]
-    row = fidelity(str(default_zoo() / entry["file"]), "dd", interval=2, episodes=1, seed=0, max_steps=4)
+    checkpoint = str(default_zoo() / entry["file"])
+    reference, held_out = dataset_states(checkpoint)
+    assert reference.shape[-1] == held_out.shape[-1] == 11 and held_out.shape[0] >= 2 * reference.shape[0]  # 1 in 4
+    assert distance_to_data(reference[:5], reference).max() == 0 and distance_to_data(held_out[:5], reference).min() > 0
+    row = fidelity(checkpoint, "dd", interval=2, episodes=1, seed=0, max_steps=4, reference=reference)
     assert row["steps"] == sum(row["episode_lengths"]) <= 4
     assert row["first_state_rms_all"] < 1e-5  # the plan acted on, not the one carried into the step
     assert row["fresh"]["steps"] == 2 and row["carried"]["steps"] == row["steps"] - 2  # replans at steps 0 and 2
@@ -75,6 +79,7 @@ def test_plan_fidelity_compares_the_plans_next_state_with_the_state_reached():
     fresh, carried = row["fresh"], row["carried"]
     planned = (fresh["planned_step_rms_all"] ** 2 * fresh["steps"] + carried["planned_step_rms_all"] ** 2 * carried["steps"])
     assert 0 < planned / row["steps"] <= (row["plan_rms_all"] + row["no_change_rms_all"]) ** 2  # triangle inequality
+    assert 0 <= fresh["distance_to_data"] < 1  # an episode's first states lie near the data's
 
 
 def test_a_loaded_planner_clips_to_its_env_and_refuses_non_finite_actions():

@@ -17,14 +17,15 @@ RECORDED = Path(__file__).with_name("zoo_decisions.json")  # python tests/test_z
 
 def zoo_decision(name: str) -> list[float]:
     """Zoo model ``name``'s first action (a fresh plan, deterministic noise, not clipped: no env is
-    built) on the mean observation of its data (the observation normalizer's ``loc``). One
+    built) on the centre of its data (the observation normalizer's image of 0: the data's mean for
+    the Gaussian normalizer, its per-dimension median for the CDF one). One
     candidate: with more, a near tie of their values could flip the choice with the last bits of
     the arithmetic (thread count, CPU model)."""
     entry = read_manifest()["models"][name]
-    kind = {"cpu_dd": ("dd", {})}.get(entry["profile"], ("tdp", {"num_candidates": 1, "top_m": 1}))
+    kind = {"cpu_dd": ("dd", {}), "cpu_dd_ref": ("dd", {})}.get(entry["profile"], ("tdp", {"num_candidates": 1, "top_m": 1}))
     unclipped = Unbounded(shape=(load_checkpoint(default_zoo() / entry["file"])["action_dim"],))
     planner = load_planner(default_zoo() / entry["file"], kind[0], action_spec=unclipped, **kind[1])
-    obs = planner.obs_normalizer.loc.float().unsqueeze(0)
+    obs = planner.obs_normalizer.unnormalize(torch.zeros(1, planner.obs_dim))
     td = TensorDict({"observation": obs, "is_init": torch.ones(1, 1, dtype=torch.bool)}, [1])
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         return planner(td)["action"][0].tolist()

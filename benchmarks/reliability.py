@@ -190,6 +190,7 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("evaluate.episodes=0", lambda: _train(tmp / "h", "evaluate.episodes=0"), ("evaluate.episodes",)),
         ("evaluate.planner_max_steps.diffuser=0", lambda: _train(tmp / "h2", "+evaluate.planner_max_steps.diffuser=0"),
          ("evaluate.planner_max_steps.diffuser",)),
+        ("evaluate.exploration=greedy", lambda: _train(tmp / "h3", "evaluate.exploration=greedy"), ("evaluate.exploration",)),
         ("misspelled Minari id", lambda: _train(tmp / "i", "dataset.spec=minari:does/not/exist-v0"), ("does/not/exist",)),
         ("unknown dataset source", lambda: _train(tmp / "j", "dataset.spec=hf:foo"), ("spec",)),
         # generators

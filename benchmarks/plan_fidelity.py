@@ -26,6 +26,7 @@ group; and, once per checkpoint, the inverse model's own RMS error on the datase
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -43,11 +44,19 @@ def _rms(sum_sq: float, count: int) -> float:
     return (sum_sq / count) ** 0.5 if count else float("nan")
 
 
+@functools.lru_cache(maxsize=1)
+def _trained_and_data(checkpoint: str):
+    """``(models, obs_norm, act_norm, steps)``: the checkpoint's networks and normalizers and its dataset's
+    flat steps, loaded once for the functions below."""
+    bundle, models, obs_norm, act_norm = load_trained(checkpoint)
+    return models, obs_norm, act_norm, flat_steps(load_offline_data(bundle.trained_on.dataset_id))
+
+
 def dataset_states(checkpoint: str, stride: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
     """The checkpoint's dataset states in its normalized units: every ``stride``-th one (the reference
     ``[n, obs]`` a visited state is measured against) and the ones between (held out, ``[m, obs]``)."""
-    bundle, _, obs_norm, _ = load_trained(checkpoint)
-    obs = obs_norm.normalize(flat_steps(load_offline_data(bundle.trained_on.dataset_id))["observation"].float())
+    _, obs_norm, _, steps = _trained_and_data(checkpoint)
+    obs = obs_norm.normalize(steps["observation"].float())
     held_out = torch.ones(obs.shape[0], dtype=torch.bool)
     held_out[::stride] = False
     return obs[::stride], obs[held_out]
@@ -63,10 +72,10 @@ def distance_to_data(states: torch.Tensor, reference: torch.Tensor, chunk: int =
 def inverse_error_on_data(checkpoint: str, max_transitions: int = 50_000) -> dict:
     """The inverse model's RMS error on the first ``max_transitions`` within-episode transitions of
     the checkpoint's dataset, in normalized action units, and the mean-action guess's ({} without one)."""
-    bundle, models, obs_norm, act_norm = load_trained(checkpoint)
+    models, obs_norm, act_norm, steps = _trained_and_data(checkpoint)
     if "inverse_dynamics" not in models:
         return {}
-    steps = flat_steps(load_offline_data(bundle.trained_on.dataset_id))[: max_transitions + 1]
+    steps = steps[: max_transitions + 1]
     same_episode = steps["episode"][1:] == steps["episode"][:-1]
     obs = obs_norm.normalize(steps["observation"].float())
     actions = act_norm.normalize(steps["action"].float())[:-1][same_episode]
@@ -89,8 +98,8 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
     if interval is not None:
         kind = load_checkpoint(checkpoint)["config"]["planners"][planner_name]["type"]
         settings.update({"replan": "interval", "interval": interval} if kind == "tdp" else {"replan_interval": interval})
-    # per group of steps (acted on a fresh plan or a carried one): squared errors [obs_dim] of the plan and of no change
-    sums = {group: [0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0] for group in ("fresh", "carried")}
+    # per group of steps (acted on a fresh plan or a carried one), each per-step quantity summed over the group's steps
+    sums: dict[str, dict[str, Any]] = {"fresh": {}, "carried": {}}
     first_sq, lengths, returns = 0.0, [], []
     for episode in range(episodes):
         torch.manual_seed(seed + episode)
@@ -114,25 +123,30 @@ def fidelity(checkpoint: str, planner_name: str, interval: int | None, episodes:
                 raw = planner.action_normalizer.unnormalize(planned_action)
                 clipped = ((raw < planner.action_low) | (raw > planner.action_high)).float().sum(-1)
         off_data = distance_to_data(obs, reference) if reference is not None else torch.zeros(obs.shape[0])
+        per_step = {"plan_sq": step_plan_sq, "still_sq": step_still_sq, "steps": torch.ones(obs.shape[0]),
+                    "action_gap_sq": action_gap_sq, "clipped": clipped,
+                    "planned_step_sq": (acted_on[:, 1] - obs) ** 2, "off_data": off_data}
         fresh = td["planner", "replanned"].reshape(-1).bool()
         for group, mask in (("fresh", fresh), ("carried", ~fresh)):
-            sums[group][0] += step_plan_sq[mask].sum(0)
-            sums[group][1] += step_still_sq[mask].sum(0)
-            sums[group][2] += int(mask.sum())
-            sums[group][3] += float(action_gap_sq[mask].sum())
-            sums[group][4] += float(clipped[mask].sum())
-            sums[group][5] += float(((acted_on[:, 1] - obs)[mask] ** 2).sum())
-            sums[group][6] += float(off_data[mask].sum())
+            for name, value in per_step.items():  # per dimension for the two squared errors, a float for the others
+                total = value[mask].sum(0) if name in ("plan_sq", "still_sq") else float(value[mask].sum())
+                sums[group][name] = sums[group].get(name, 0.0) + total
         lengths.append(obs.shape[0])
         returns.append(float(td["next", "reward"].sum()))
         close_env(env)
-    plan_sq, still_sq = sums["fresh"][0] + sums["carried"][0], sums["fresh"][1] + sums["carried"][1]
+    plan_sq, still_sq = (sums["fresh"][key] + sums["carried"][key] for key in ("plan_sq", "still_sq"))
     steps, dim, act_dim = sum(lengths), planner.obs_dim, planner.action_dim
-    by_plan = {group: {"steps": n, "plan_rms_all": _rms(float(p.sum()), n * dim),
-                       "no_change_rms_all": _rms(float(q.sum()), n * dim), "action_gap_rms": _rms(g, n * act_dim),
-                       "clipped_share": c / (n * act_dim) if n else float("nan"), "planned_step_rms_all": _rms(j, n * dim),
-                       **({"distance_to_data": d / n if n else float("nan")} if reference is not None else {})}
-               for group, (p, q, n, g, c, j, d) in sums.items()}
+
+    def summary(s: dict[str, Any]) -> dict[str, Any]:
+        n = int(s["steps"])
+        return {"steps": n, "plan_rms_all": _rms(float(s["plan_sq"].sum()), n * dim),
+                "no_change_rms_all": _rms(float(s["still_sq"].sum()), n * dim),
+                "action_gap_rms": _rms(float(s["action_gap_sq"]), n * act_dim),
+                "clipped_share": float(s["clipped"]) / (n * act_dim) if n else float("nan"),
+                "planned_step_rms_all": _rms(float(s["planned_step_sq"]), n * dim),
+                **({"distance_to_data": float(s["off_data"]) / n if n else float("nan")} if reference is not None else {})}
+
+    by_plan = {group: summary(s) for group, s in sums.items()}
     return {"interval": interval, "settings": settings, "episodes": episodes, "episode_lengths": lengths,
             "returns": returns, "steps": steps, "plan_rms": (plan_sq / steps).sqrt().tolist(),
             "no_change_rms": (still_sq / steps).sqrt().tolist(),

@@ -50,7 +50,6 @@ from torchrl_tdp.files import as_json, atomic_write, write_json_atomic  # noqa: 
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.plots import plot_maze_plans, plot_returns  # noqa: E402
 
-EXPLORATION = {"random": ExplorationType.RANDOM, "deterministic": ExplorationType.DETERMINISTIC}
 COLUMNS = [("score_mean", "score", ".1f"), ("score_se", "± se", ".1f"), ("return_mean", "return", ".1f"),
            ("decisions_per_s", "decisions/s", ".2f"), ("decision_latency_s", "latency (s)", ".4f"),
            ("denoise_steps_per_decision", "calls/decision", ".2f"), ("replan_interval", "replan interval", ".1f")]
@@ -154,7 +153,7 @@ def _evaluate(cfg: DictConfig, dist_info: Distributed) -> dict[str, dict]:
                "seed": cfg.seed, "episodes": episodes, "num_envs": num_envs, "max_steps": steps,
                "device": str(dist_info.device), "threads": cfg.evaluate.threads, "exploration": cfg.evaluate.exploration}
         store = RoundStore(out_dir / "rounds" / name, key) if cfg.evaluate.resume else None
-        with set_exploration_type(EXPLORATION[cfg.evaluate.exploration]):
+        with set_exploration_type(ExplorationType[cfg.evaluate.exploration.upper()]):  # the schema admits random | deterministic
             result = evaluate_planner(env, planner, episodes, steps, ref, seed=cfg.seed, keep_rollouts=main,
                                       progress=f"evaluate {name}" if main else None,
                                       shard=(dist_info.rank, dist_info.world_size), store=store)

@@ -201,11 +201,16 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("profile.value_hidden=0", lambda: _train(tmp / "k", "profile.value_hidden=0"), ("profile.value_hidden",)),
         ("profile.kernel_size=0", lambda: _train(tmp / "l", "profile.kernel_size=0"), ("profile.kernel_size",)),
         ("profile.dim_mults=[]", lambda: _train(tmp / "m", "profile.dim_mults=[]"), ("profile.dim_mults",)),
+        ("profile.inverse_context=0", lambda: _train(tmp / "m2", "profile.inverse_context=0"), ("profile.inverse_context",)),
         ("seed=-1", lambda: _train(tmp / "n", "seed=-1"), ("seed",)),
         # planner outputs and the data pipeline
         ("observation 1e30 (non-finite actions)", lambda: tdp()(TensorDict({"observation": torch.full((1, OBS), 1e30)}, [1])),
          ("non-finite",)),
         ("inverse dynamics loss on an empty batch", lambda: _inverse_loss()(_batch()[:0]), ("empty",)),
+        ("inverse dynamics reading 2 later states, plans of 2", lambda: TemporalDiffusionPlanner(
+            TemporalUnet(OBS, 2, dim=8, dim_mults=(1, 2)), ValueNetwork(OBS, 2, dim=8, dim_mults=(1, 2), hidden_dim=8),
+            DiffusionSchedule(2), *_norms(), horizon=2, num_candidates=4, top_m=2, kappa=2,
+            inverse_dynamics=InverseDynamics(OBS, ACT, hidden_dim=8, context=2)), ("horizon",)),
         ("segments of horizon 0", lambda: SegmentDataset(_steps([5, 9]), horizon=0, batch_size=2), ("horizon",)),
         ("segments of batch_size 0", lambda: SegmentDataset(_steps([5, 9]), horizon=4, batch_size=0), ("batch_size",)),
         ("horizon past every episode", lambda: SegmentDataset(_steps([5, 9]), horizon=12, batch_size=2),

@@ -60,3 +60,13 @@ def test_inverse_dynamics_shapes():
     inv = InverseDynamics(3, 2, hidden_dim=16)
     assert inv(torch.randn(7, 3), torch.randn(7, 3)).shape == (7, 2)
     assert inv(torch.randn(2, 5, 3), torch.randn(2, 5, 3)).shape == (2, 5, 2)
+
+
+def test_inverse_dynamics_with_the_state_after_next_reads_three_states_and_refuses_two():
+    inv = InverseDynamics(3, 2, hidden_dim=16, context=2)
+    assert inv.net[0].in_features == 9
+    assert inv(*torch.randn(3, 7, 3)).shape == (7, 2)
+    with pytest.raises(ValueError, match="expected 3 states of size 3"):
+        inv(torch.randn(7, 3), torch.randn(7, 3))
+    with pytest.raises(ValueError, match="context"):
+        InverseDynamics(3, 2, context=0)

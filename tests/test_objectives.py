@@ -171,6 +171,25 @@ def test_inverse_dynamics_loss_reductions_and_leading_dims():
     torch.testing.assert_close(per_pair.sum() / valid.sum(), mean)
 
 
+def test_inverse_dynamics_loss_with_context_two_is_the_mean_over_triples_of_real_steps():
+    g = torch.Generator().manual_seed(0)
+    td = toy_segments(8, g)
+    td["mask"][0, 5:] = False  # the first segment's triples that reach step 5 do not count
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8, context=2)
+    per_triple = InverseDynamicsLoss(inv, OBS, ACT, reduction="none")(td)["loss_inverse_dynamics"]
+    assert per_triple.shape == (8, H - 2, ACT)
+    obs, act = td["observation"], td["action"]
+    with torch.no_grad():
+        expected = (inv(obs[:, :-2], obs[:, 1:-1], obs[:, 2:]) - act[:, :-2]) ** 2
+    valid = td["mask"][:, :-2] & td["mask"][:, 1:-1] & td["mask"][:, 2:]
+    assert valid[0].tolist() == [True] * 3 + [False] * (H - 5)
+    torch.testing.assert_close(per_triple, expected * valid.unsqueeze(-1))
+    mean = InverseDynamicsLoss(inv, OBS, ACT)(td)["loss_inverse_dynamics"]
+    torch.testing.assert_close(mean, per_triple.sum() / (valid.sum() * ACT))
+    with pytest.raises(ValueError, match="at least 3 steps"):
+        InverseDynamicsLoss(inv, OBS, ACT)(td[:, :2])
+
+
 def test_empty_and_all_padding_batches_are_refused():
     g = torch.Generator().manual_seed(0)
     loss = TemporalDiffusionLoss(TemporalUnet(OBS + ACT, K, dim=8, dim_mults=(1, 2)), K, OBS, ACT)

@@ -235,6 +235,19 @@ def test_tdp_inverse_dynamics_layout_and_actions():
     assert make_tdp(inverse_dynamics=inv).kappa == 2  # derived
 
 
+def test_tdp_inv_with_the_state_after_next_acts_on_the_plan_first_three_states():
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8, context=2)
+    planner = make_tdp(inverse_dynamics=inv, kappa=2, replan="never")
+    td = planner(TensorDict({"observation": torch.randn(2, OBS), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2]))
+    plan = td["next", "planner", "plans"][:, 0]  # the best carried plan; the normalizers are the identity
+    with torch.no_grad():
+        expected = inv(plan[:, 0], plan[:, 1], plan[:, 2]).clamp(-1, 1)  # HOPPER_ACTIONS' bounds
+    torch.testing.assert_close(td["action"], expected)
+    with pytest.raises(ValueError, match="horizon >= 3"):
+        make_tdp(inverse_dynamics=InverseDynamics(OBS, ACT, hidden_dim=8, context=2), horizon=2, num_steps=2, kappa=2,
+                 replan="never")
+
+
 GRID = [(8, 8, 1, 1), (4, 8, 2, 1), (8, 16, 2, 1), (8, 8, 2, 2), (8, 4, 1, 2), (4, 12, 6, 2), (12, 18, 3, 2)]
 
 

@@ -62,7 +62,8 @@ def make_models(model_cfg: Mapping, obs_dim: int, action_dim: int) -> nn.ModuleD
         "value": ValueNetwork(d, hidden_dim=model_cfg["value_hidden"], **common),
     })
     if model_cfg["states_only"]:
-        models["inverse_dynamics"] = InverseDynamics(obs_dim, action_dim, hidden_dim=model_cfg["inverse_hidden"])
+        models["inverse_dynamics"] = InverseDynamics(obs_dim, action_dim, hidden_dim=model_cfg["inverse_hidden"],
+                                                     context=model_cfg["inverse_context"])
     return models
 
 

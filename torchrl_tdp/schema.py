@@ -82,7 +82,7 @@ def check_config(cfg: Mapping, rules: Mapping[str, Rule], prefix: str = "config 
 
 MODEL_DEFAULTS: dict[str, Any] = {  # what a model config (an older checkpoint's) may leave out
     "kernel_size": 5, "level_conditioning": "position", "prediction": "epsilon", "value_hidden": 256,
-    "states_only": False, "inverse_hidden": 256, "condition_dim": 0,
+    "states_only": False, "inverse_hidden": 256, "inverse_context": 1, "condition_dim": 0,
 }
 
 MODEL_RULES: dict[str, Rule] = {
@@ -90,7 +90,7 @@ MODEL_RULES: dict[str, Rule] = {
     "dim_mults": integers(1), "kernel_size": integer(1),
     "level_conditioning": one_of(*LEVEL_CONDITIONING), "prediction": one_of(*PREDICTIONS),
     "value_hidden": integer(1), "states_only": one_of(True, False), "inverse_hidden": integer(1),
-    "condition_dim": integer(0),
+    "inverse_context": integer(1), "condition_dim": integer(0),
 }
 
 LOOP_RULES: dict[str, Rule] = {  # the training loop's keys, the same in every recipe

@@ -11,6 +11,7 @@ prediction: x0          # Diffuser: predict_epsilon=False (epsilon amplifies err
 value_hidden: 128
 states_only: false
 inverse_hidden: 256
+inverse_context: 1        # the later plan states the inverse dynamics reads: I(s_t, s_{t+1}) (2: also s_{t+2})
 condition_dim: 0          # 1: a return-conditioned denoiser (Decision Diffuser, profile cpu_dd)
 train_steps: 6000
 batch_size: 32

@@ -13,6 +13,7 @@ prediction: epsilon
 value_hidden: 256
 states_only: true
 inverse_hidden: 256
+inverse_context: 1        # the later plan states the inverse dynamics reads: I(s_t, s_{t+1}) (2: also s_{t+2})
 condition_dim: 1
 train_steps: 1000000
 batch_size: 32

@@ -1,4 +1,4 @@
-"""Inverse dynamics ``a_t = I(s_t, s_{t+1})`` for TDP_Inv and Decision Diffuser."""
+"""Inverse dynamics ``a_t = I(s_t, s_{t+1}, ..., s_{t+c})`` for TDP_Inv and Decision Diffuser."""
 from __future__ import annotations
 
 import torch
@@ -6,7 +6,10 @@ from torch import nn
 
 
 class InverseDynamics(nn.Module):
-    """MLP ``(s_t [*B, obs_dim], s_next [*B, obs_dim]) -> a_t [*B, act_dim]`` (normalized units).
+    """MLP ``(s_t, s_{t+1}, ..., s_{t+c}) -> a_t`` (each state ``[*B, obs_dim]``, normalized units).
+
+    ``context`` is ``c``, the number of later states it reads: 1 is TDP_Inv's and Decision
+    Diffuser's ``I(s_t, s_{t+1})``; 2 also reads the state after next (not in the papers).
 
     Examples:
         >>> import torch
@@ -14,22 +17,29 @@ class InverseDynamics(nn.Module):
         >>> inverse = InverseDynamics(obs_dim=4, act_dim=2, hidden_dim=16)
         >>> inverse(torch.randn(5, 4), torch.randn(5, 4)).shape
         torch.Size([5, 2])
+        >>> InverseDynamics(4, 2, hidden_dim=16, context=2)(*torch.randn(3, 5, 4)).shape
+        torch.Size([5, 2])
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_dim: int = 256, num_layers: int = 2):
+    def __init__(self, obs_dim: int, act_dim: int, hidden_dim: int = 256, num_layers: int = 2, context: int = 1):
         super().__init__()
+        if context < 1:
+            raise ValueError(f"context (the later states the inverse dynamics reads) must be >= 1, got {context}")
         self.obs_dim = obs_dim
+        self.context = context
         layers: list[nn.Module] = []
-        width = 2 * obs_dim
+        width = (1 + context) * obs_dim
         for _ in range(num_layers):
             layers += [nn.Linear(width, hidden_dim), nn.ReLU()]
             width = hidden_dim
         layers.append(nn.Linear(width, act_dim))
         self.net = nn.Sequential(*layers)
 
-    def forward(self, state: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
-        if state.shape[-1] != self.obs_dim or next_state.shape != state.shape:
+    def forward(self, state: torch.Tensor, *later_states: torch.Tensor) -> torch.Tensor:
+        shapes = [tuple(s.shape) for s in (state, *later_states)]
+        if len(later_states) != self.context or state.shape[-1] != self.obs_dim or len(set(shapes)) != 1:
             raise ValueError(
-                f"expected two states of size {self.obs_dim}, got {tuple(state.shape)} and {tuple(next_state.shape)}"
+                f"expected {1 + self.context} states of size {self.obs_dim} (s_t and the {self.context} after it), "
+                f"got shapes {shapes}"
             )
-        return self.net(torch.cat([state, next_state], dim=-1))
+        return self.net(torch.cat([state, *later_states], dim=-1))

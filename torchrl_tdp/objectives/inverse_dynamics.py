@@ -1,8 +1,9 @@
-"""InverseDynamicsLoss: ``|| a_t - I(s_t, s_{t+1}) ||^2`` over consecutive valid steps."""
+"""InverseDynamicsLoss: ``|| a_t - I(s_t, s_{t+1}, ..., s_{t+c}) ||^2`` over consecutive valid steps."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
@@ -13,13 +14,14 @@ from torchrl_tdp.objectives.common import REDUCTIONS, get_checked, segment_mask
 
 
 class InverseDynamicsLoss(LossModule):
-    """Trains ``I(s_t, s_{t+1}) -> a_t`` on segments ``[B, H]`` (pairs where both steps are valid).
+    """Trains ``I(s_t, s_{t+1}, ..., s_{t+c}) -> a_t`` on segments ``[B, H]`` (windows of ``c + 1``
+    steps that are all valid; ``c`` is the module's ``context``, 1 when it has none).
 
     Args:
-        inverse_dynamics: module ``(s [N, obs], s_next [N, obs]) -> a [N, act]``.
+        inverse_dynamics: module ``(s [N, obs], s_next [N, obs], ...) -> a [N, act]``.
         obs_dim, action_dim: sizes of ``observation`` and ``action``.
-        reduction: ``"mean"`` over valid pairs, ``"sum"``, or ``"none"`` (``[*B, H - 1, act]``,
-            zero on invalid pairs).
+        reduction: ``"mean"`` over valid windows, ``"sum"``, or ``"none"`` (``[*B, H - c, act]``,
+            zero on invalid windows).
         validate: check every batch for NaN/inf (one host sync per entry).
 
     Returns ``loss_inverse_dynamics``. Segments may have any leading batch shape ``[*B, H]``.
@@ -68,18 +70,22 @@ class InverseDynamicsLoss(LossModule):
         obs = get_checked(tensordict, keys.observation, name="observation", last_dim=self.obs_dim, ndim=3,
                           finite=self.validate)
         act = get_checked(tensordict, keys.action, name="action", last_dim=self.action_dim, ndim=3, finite=self.validate)
-        if obs.shape[-2] < 2:
-            raise ValueError("inverse dynamics needs segments of at least 2 steps")
+        context = getattr(self.inverse_dynamics, "context", 1)
+        steps = obs.shape[-2]
+        if steps < context + 1:
+            raise ValueError(f"inverse dynamics reading {context} later state(s) needs segments of at least "
+                             f"{context + 1} steps, got {steps}")
         if obs.numel() == 0:
             raise ValueError(f"the batch is empty (observation shape {tuple(obs.shape)})")
         mask = segment_mask(tensordict, keys.mask, obs.shape[:-1])
-        pair_valid = (mask[..., :-1] & mask[..., 1:]).unsqueeze(-1).float()
-        if self.validate and not bool(pair_valid.any()):
-            raise ValueError(f"the mask {keys.mask!r} leaves no pair of consecutive real steps: nothing to learn from")
-        pred = self.inverse_dynamics(obs[..., :-1, :], obs[..., 1:, :])
-        sq_err = ((pred - act[..., :-1, :]) ** 2) * pair_valid
+        windows = [slice(k, steps - context + k) for k in range(context + 1)]  # s_t, s_{t+1}, ..., s_{t+c}
+        valid = torch.stack([mask[..., w] for w in windows]).all(0).unsqueeze(-1).float()
+        if self.validate and not bool(valid.any()):
+            raise ValueError(f"the mask {keys.mask!r} leaves no {context + 1} consecutive real steps: nothing to learn from")
+        pred = self.inverse_dynamics(*(obs[..., w, :] for w in windows))
+        sq_err = ((pred - act[..., windows[0], :]) ** 2) * valid
         if self.reduction == "mean":
-            loss = sq_err.sum() / (pair_valid.sum() * self.action_dim).clamp(min=1.0)
+            loss = sq_err.sum() / (valid.sum() * self.action_dim).clamp(min=1.0)
         else:
             loss = self._reduce_loss(sq_err)
         return TensorDict({"loss_inverse_dynamics": loss}, batch_size=[])

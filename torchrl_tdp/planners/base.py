@@ -43,7 +43,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         top_m: plans carried to the next step (state size ``[top_m, H, D]``).
         guide: value-gradient guidance (``None`` for unguided sampling).
         inverse_dynamics: when given, plans hold states only and actions are
-            ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser).
+            ``I(s_t, s_{t+1})`` (TDP_Inv, Decision Diffuser), or ``I(s_t, ..., s_{t+c})`` for one
+            of ``context`` c.
         action_spec: actions are clipped to its bounds when it is :class:`Bounded`.
         noise_scale: the sampling temperature in ``(0, 1]``: every noise the planner draws (the
             pure noise plans start from, each reverse step's) is multiplied by it. 1 samples the
@@ -126,6 +127,10 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.obs_normalizer = obs_normalizer
         self.action_normalizer = action_normalizer
         self.inverse_dynamics = inverse_dynamics
+        self.inverse_context = getattr(inverse_dynamics, "context", 1)
+        if inverse_dynamics is not None and horizon < 1 + self.inverse_context:
+            raise ValueError(f"the inverse dynamics reads {self.inverse_context} state(s) after s_t, which a plan of "
+                             f"horizon {horizon} does not hold: use horizon >= {1 + self.inverse_context}")
         self.horizon = horizon
         self.num_candidates = num_candidates
         self.top_m = top_m
@@ -458,8 +463,8 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         return top_plans, top_values
 
     def _act(self, plan: torch.Tensor) -> torch.Tensor:
-        """Normalized action of plans ``[N, T, D]``: the first action, or ``I(s_0, s_1)``."""
+        """Normalized action of plans ``[N, T, D]``: the first action, or ``I(s_0, s_1, ..., s_c)``."""
         if self.states_only:
             with torch.no_grad():
-                return self.inverse_dynamics(plan[:, 0], plan[:, 1])
+                return self.inverse_dynamics(*plan[:, : 1 + self.inverse_context].unbind(1))
         return plan[:, 0, self.obs_dim :]

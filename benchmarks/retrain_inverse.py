@@ -1,0 +1,119 @@
+"""A states-only checkpoint with a newly trained inverse-dynamics model, the rest of it unchanged.
+
+    python benchmarks/retrain_inverse.py --checkpoint zoo/hopper_medium-cpu_inv-s1.pt --context 2 \
+        --out runs/inverse/hopper_medium-cpu_inv-s1-context2.pt
+
+Trains ``I(s_t, s_{t+1}, ..., s_{t+c})`` (``--context`` c) from fresh weights on the checkpoint's own
+dataset and normalizers, as the recipe trains it (its batch size, AdamW lr and weight decay, gradient
+clipping and EMA, ``--steps`` default the checkpoint's training steps), and writes the checkpoint with
+that model in place of its inverse dynamics (its EMA weights where the file holds EMA weights) and ``inverse_context`` = c in
+its model config. The denoiser and value weights are the checkpoint's. Retraining at the checkpoint's
+own context is the control: it separates what the context changes from what a second training
+changes. Evaluate the result with ``evaluate.py evaluate.checkpoint=<out> profile.inverse_context=<c>``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
+
+from utils import LossSum, Update, make_dataset, make_ema, make_offline_data, make_optimizer  # noqa: E402
+
+from torchrl_tdp.checkpoint import Checkpoint  # noqa: E402
+from torchrl_tdp.loading import load_trained  # noqa: E402
+from torchrl_tdp.modules import InverseDynamics  # noqa: E402
+from torchrl_tdp.objectives import InverseDynamicsLoss  # noqa: E402
+from torchrl_tdp.schema import MODEL_DEFAULTS  # noqa: E402
+
+PREFIX = "inverse_dynamics."
+FIT_BATCHES = 50
+
+
+def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps: int | None = None,
+                    seed: int = 0) -> Path:
+    """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``."""
+    trained, trained_models, obs_norm, act_norm = load_trained(checkpoint)
+    model_cfg = {**MODEL_DEFAULTS, **trained.model_config}
+    if not model_cfg["states_only"]:
+        raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics to retrain")
+    cfg = OmegaConf.create(trained.config)
+    data = make_offline_data(cfg)
+    fingerprint = data.fingerprint()
+    if fingerprint != trained.trained_on.dataset_fingerprint:
+        raise ValueError(f"the dataset {data.dataset_id} here (fingerprint {fingerprint}) is not the one checkpoint "
+                         f"{checkpoint} was trained on ({trained.trained_on.dataset_fingerprint})")
+    torch.manual_seed(seed)
+    dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm))
+    inverse = InverseDynamics(dataset.obs_dim, dataset.action_dim, hidden_dim=model_cfg["inverse_hidden"], context=context)
+    models = torch.nn.ModuleDict({"inverse_dynamics": inverse})
+    loss = LossSum(torch.nn.ModuleDict({"inverse_dynamics": InverseDynamicsLoss(inverse, dataset.obs_dim,
+                                                                                dataset.action_dim)}))
+    ema = make_ema(cfg, models)
+    train = cfg.train
+    update = Update(loss, models, make_optimizer(cfg, models), ema, train.grad_clip, train.ema_every, train.ema_start)
+    steps = steps or int(train.steps)
+    bar = tqdm(range(1, steps + 1), desc=f"inverse dynamics, context {context}", unit="step")
+    for step in bar:
+        metrics = update(dataset.sample(), step)
+        if step % 500 == 0:
+            bar.set_postfix(loss=f"{metrics['loss_inverse_dynamics']:.4f}")
+
+    def replaced(weights: dict, new: dict) -> dict:
+        kept = {k: v for k, v in weights.items() if not k.startswith(PREFIX)}
+        return {**kept, **{PREFIX + k: v.detach().clone() for k, v in new.items()}}
+
+    averaged = ema.module["inverse_dynamics"].state_dict()
+    fit = _fit(trained_models["inverse_dynamics"], ema.module["inverse_dynamics"], dataset)
+    if trained.ema is None:  # a zoo file: its weights are the EMA weights
+        weights, ema_weights = replaced(trained.models, averaged), None
+    else:
+        weights, ema_weights = replaced(trained.models, inverse.state_dict()), replaced(trained.ema, averaged)
+    result = Checkpoint(
+        step=trained.step, config={**trained.config, "profile": {**trained.config["profile"], "inverse_context": context}},
+        obs_dim=trained.obs_dim, action_dim=trained.action_dim, models=weights, ema=ema_weights,
+        normalizers=trained.normalizers, model_config={**model_cfg, "inverse_context": context},
+        trained_on=trained.trained_on, versions=trained.versions,
+        training={"inverse_retrained": {"from": str(checkpoint), "from_sha256": trained.sha256, "context": context,
+                                        "steps": steps, "seed": seed, **fit}},
+    )
+    path = result.save(out)
+    print(f"[retrain_inverse] {path}: context {context}, {steps} steps; inverse-dynamics loss on "
+          f"{FIT_BATCHES} fresh batches: {fit['loss_new']:.4f} (the checkpoint's own: {fit['loss_checkpoint']:.4f})")
+    return path
+
+
+def _fit(old: torch.nn.Module, new: torch.nn.Module, dataset) -> dict[str, float]:
+    """The loss of the checkpoint's inverse dynamics and of the new one (EMA) on the same fresh batches."""
+    losses = {name: InverseDynamicsLoss(module, dataset.obs_dim, dataset.action_dim)
+              for name, module in (("loss_checkpoint", old), ("loss_new", new))}
+    totals = dict.fromkeys(losses, 0.0)
+    with torch.no_grad():
+        for _ in range(FIT_BATCHES):
+            batch = dataset.sample()
+            for name, loss in losses.items():
+                totals[name] += float(loss(batch)["loss_inverse_dynamics"]) / FIT_BATCHES
+    return totals
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--context", type=int, default=1, help="later states the new inverse dynamics reads")
+    parser.add_argument("--steps", type=int, default=None, help="training steps (default: the checkpoint's)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    return retrain_inverse(args.checkpoint, args.context, args.out, args.steps, args.seed)
+
+
+if __name__ == "__main__":
+    main()

@@ -291,6 +291,22 @@ def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
     env.close()
     # measured in a rollout: K = 8 calls for a triangular plan, kappa = 2 per refinement (both when it replans)
     assert int(steps[0]) == 8 and set(steps.tolist()) <= {2, 8, 10}
+    # a new inverse dynamics that also reads the state after next, the rest of the checkpoint as it was
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from retrain_inverse import retrain_inverse
+
+    out = retrain_inverse(ckpt, context=2, out=tmp_path / "context2.pt", steps=3)
+    new, new_models, _, _ = load_trained(out)
+    assert new.model_config["inverse_context"] == 2 and new_models["inverse_dynamics"].net[0].in_features == 3 * obs_norm.dim
+    for name in ("denoiser", "value"):
+        for key, value in models[name].state_dict().items():
+            assert torch.equal(new_models[name].state_dict()[key], value), key
+    assert new.training["inverse_retrained"]["steps"] == 3
+    context2 = make_planners(cfg, ["tdp"], new_models, new, obs_norm, act_norm, None)["tdp"]
+    assert context2.inverse_context == 2
+    env = make_eval_env(new, num_envs=1, primer_from=context2, max_steps=3)
+    assert env.rollout(3, context2, break_when_any_done=False)["action"].isfinite().all()
+    env.close()
 
 
 def test_quick_evaluation_during_training_leaves_the_training_as_it_was(maze_data, tmp_path, capsys):

@@ -1,0 +1,80 @@
+"""The table of ``benchmarks/inverse_context.sh``: TDP_Inv with its own inverse dynamics, one retrained at
+context 1 and one at context 2 (reading the state after next), per Table 1 cell, with paired differences.
+
+    python benchmarks/inverse_context_table.py    # markdown table; writes benchmarks/results/tdp_inv_inverse_context.json
+
+Every row's 15 episodes start from the same states as the Table 1 cell's (same evaluation seed), so each
+difference is paired per episode: against the model's own inverse dynamics run here, against the retrained
+context-1 control, and against TDP's Table 1 cell of the same task and seed (run at its own commit).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrl_tdp.evaluation import paired_difference  # noqa: E402
+
+VARIANTS = ("original", "context1", "context2")
+LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",
+          "context2": "I(s_t, s_t+1, s_t+2), retrained"}
+
+
+def _fmt(pair: tuple[float, float] | None) -> str:
+    return "-" if pair is None else f"{pair[0]:+.1f} ± {pair[1]:.1f}"
+
+
+def collect(runs: Path = ROOT / "runs" / "inverse") -> dict:
+    """Every finished evaluation under ``runs/<task>-s<seed>/eval_<variant>``, with the TDP cell beside it."""
+    cells = {}
+    for folder in sorted(p for p in runs.glob("*-s[0-9]*") if p.is_dir()):
+        task, seed = folder.name.rsplit("-s", 1)
+        rows = {}
+        for variant in VARIANTS:
+            path = folder / f"eval_{variant}" / "results.json"
+            if path.exists():
+                rows[variant] = json.loads(path.read_text())["results"]["tdp"]
+        tdp_cell = ROOT / "benchmarks" / "paper" / "results" / "cells" / task / f"s{seed}" / "tdp.json"
+        if rows:
+            cells[folder.name] = {"task": task, "seed": int(seed), "rows": rows,
+                                  "tdp_cell": json.loads(tdp_cell.read_text())["result"] if tdp_cell.exists() else None}
+    return cells
+
+
+def table(cells: dict) -> str:
+    lines = ["| cell | inverse dynamics | score ± se | calls / decision | replan interval | paired vs its own "
+             "| paired vs retrained context 1 | paired vs TDP's cell |", "|---|---|---|---|---|---|---|---|"]
+    for name, cell in cells.items():
+        rows, tdp = cell["rows"], cell["tdp_cell"]
+        for variant, row in rows.items():
+            own = paired_difference(row, rows["original"]) if "original" in rows and variant != "original" else None
+            c1 = paired_difference(row, rows["context1"]) if "context1" in rows and variant == "context2" else None
+            lines.append(
+                f"| {name} | {LABELS[variant]} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | "
+                f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.0f} | {_fmt(own)} | {_fmt(c1)} | "
+                f"{_fmt(paired_difference(row, tdp) if tdp else None)} |")
+        if tdp:
+            lines.append(f"| {name} | TDP's Table 1 cell (state-action plans) | {tdp['score_mean']:.1f} ± "
+                         f"{tdp['score_se']:.1f} | {tdp['denoise_steps_per_decision']:.2f} | "
+                         f"{tdp['replan_interval']:.0f} | | | |")
+    return "\n".join(lines)
+
+
+def main() -> dict:
+    cells = collect()
+    print(table(cells))
+    out = ROOT / "benchmarks" / "results" / "tdp_inv_inverse_context.json"
+    keep = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "replan_interval",
+            "decisions_per_s", "episode_length_mean", "cpu")
+    out.write_text(json.dumps({name: {"task": c["task"], "seed": c["seed"], "command": "bash benchmarks/inverse_context.sh",
+                                      "rows": {v: {k: r[k] for k in keep if k in r} for v, r in c["rows"].items()}}
+                               for name, c in cells.items()}, indent=1))
+    print(f"[inverse_context_table] {out}")
+    return cells
+
+
+if __name__ == "__main__":
+    main()

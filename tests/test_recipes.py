@@ -695,3 +695,25 @@ def test_the_decision_profile_splits_a_refinement_into_its_stages():
     stages = out["guided step (reverse_step)"] + out["value call on the finished plans (_values)"]
     assert 0 < stages < whole and out["rest of the decision"] == pytest.approx(whole - stages)
     assert 0 < out["  of which the guide's value and gradient"] < out["guided step (reverse_step)"]
+
+
+def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_the_control(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from inverse_context_table import collect, table
+
+    def write(variant, returns):
+        folder = tmp_path / "hopper_medium-s1" / f"eval_{variant}"
+        folder.mkdir(parents=True)
+        row = {"returns": returns, "ref_scores": [0.0, 100.0], "score_mean": sum(returns) / len(returns),
+               "score_se": 0.0, "denoise_steps_per_decision": 2.5, "replan_interval": 30.0}
+        (folder / "results.json").write_text(json.dumps({"results": {"tdp": row}}))
+
+    write("original", [10.0, 20.0, 30.0])
+    write("context1", [10.0, 30.0, 30.0])
+    write("context2", [20.0, 30.0, 40.0])
+    cells = collect(tmp_path)
+    assert list(cells["hopper_medium-s1"]["rows"]) == ["original", "context1", "context2"]
+    assert cells["hopper_medium-s1"]["tdp_cell"]["episodes"] == 15  # TDP's Table 1 cell of the same task and seed
+    rows = {line.split(" | ")[1]: line.split(" | ") for line in table(cells).splitlines()[2:]}
+    context2 = rows["I(s_t, s_t+1, s_t+2), retrained"]
+    assert context2[5:7] == ["+10.0 ± 0.0", "+6.7 ± 3.3"]  # vs its own: 10, 10, 10; vs context 1: 10, 0, 10

@@ -33,7 +33,7 @@ for task in "${tasks[@]}"; do
   mkdir -p "$dir"
   retrain 2
   evaluate context2 "$dir/context2.pt" 2
-  evaluate original "$source" 1
   retrain 1
   evaluate context1 "$dir/context1.pt" 1
+  evaluate original "$source" 1  # on this machine kind the Table 1 cell's own episodes, to the bit
 done

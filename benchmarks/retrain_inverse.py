@@ -4,7 +4,8 @@
         --out runs/inverse/hopper_medium-cpu_inv-s1-context2.pt
 
 Trains ``I(s_t, s_{t+1}, ..., s_{t+c})`` (``--context`` c) from fresh weights on the checkpoint's own
-dataset and normalizers, as the recipe trains it (its batch size, AdamW lr and weight decay, gradient
+dataset (made first when it is the task's own and missing; refused unless its fingerprint is the
+checkpoint's) and normalizers, as the recipe trains it (its batch size, AdamW lr and weight decay, gradient
 clipping and EMA, ``--steps`` default the checkpoint's training steps), and writes the checkpoint with
 that model in place of its inverse dynamics (its EMA weights where the file holds EMA weights) and ``inverse_context`` = c in
 its model config. The denoiser and value weights are the checkpoint's. Retraining at the checkpoint's
@@ -44,7 +45,7 @@ def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps
     if not model_cfg["states_only"]:
         raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics to retrain")
     cfg = OmegaConf.create(trained.config)
-    data = make_offline_data(cfg)
+    data = make_offline_data(cfg, generate_missing=True)  # the task's own dataset is made here when missing
     fingerprint = data.fingerprint()
     if fingerprint != trained.trained_on.dataset_fingerprint:
         raise ValueError(f"the dataset {data.dataset_id} here (fingerprint {fingerprint}) is not the one checkpoint "

@@ -10,13 +10,11 @@ context-1 control, and against TDP's Table 1 cell of the same task and seed (run
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from torchrl_tdp.evaluation import paired_difference
 
-from torchrl_tdp.evaluation import paired_difference  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 VARIANTS = ("original", "context1", "context2")
 LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",

@@ -127,7 +127,6 @@ class DiffusionPlannerBase(TensorDictModuleBase):
         self.obs_normalizer = obs_normalizer
         self.action_normalizer = action_normalizer
         self.inverse_dynamics = inverse_dynamics
-        self.inverse_context = getattr(inverse_dynamics, "context", 1)
         if inverse_dynamics is not None and horizon < 1 + self.inverse_context:
             raise ValueError(f"the inverse dynamics reads {self.inverse_context} state(s) after s_t, which a plan of "
                              f"horizon {horizon} does not hold: use horizon >= {1 + self.inverse_context}")
@@ -188,6 +187,11 @@ class DiffusionPlannerBase(TensorDictModuleBase):
     def states_only(self) -> bool:
         """Whether plans hold states only (actions from the inverse-dynamics model)."""
         return self.inverse_dynamics is not None
+
+    @property
+    def inverse_context(self) -> int:
+        """How many plan states after ``s_t`` the inverse dynamics reads (its ``context``; 1 without one)."""
+        return getattr(self.inverse_dynamics, "context", 1)
 
     @property
     def obs_dim(self) -> int:

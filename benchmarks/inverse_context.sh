@@ -6,22 +6,29 @@
 # at the unfinished step. Give the cells to run as arguments (default: all four below, in order).
 #   nohup bash benchmarks/inverse_context.sh hopper_medium_replay > runs/inverse/chain.log 2>&1 &
 # Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2>/results.json (BENCHMARKS.md,
-# "TDP_Inv with an inverse dynamics that reads the state after next").
+# "TDP_Inv with an inverse dynamics that reads the state after next"). A row already in
+# benchmarks/results/tdp_inv_inverse_context.json (written by inverse_context_table.py) is not run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MINARI_DATASETS_PATH="${MINARI_DATASETS_PATH:-$PWD/.minari}" OMP_NUM_THREADS=1
 declare -A SEED=([hopper_medium]=1 [hopper_medium_replay]=1 [hopper_medium_expert]=1 [walker2d_medium]=0)
 declare -A THRESHOLD=([hopper_medium]=5.212469100952148 [hopper_medium_replay]=9.002264022827148
                       [hopper_medium_expert]=4.108478546142578 [walker2d_medium]=11.075542449951172)
+measured() {  # variant: its evaluation is under runs/ or in the committed table
+  [ -f "$dir/eval_$1/results.json" ] || .venv/bin/python -c "import json, sys; rows = json.load(open(sys.argv[1])).get(
+    sys.argv[2], {}).get('rows', {}); sys.exit(sys.argv[3] not in rows)" benchmarks/results/tdp_inv_inverse_context.json \
+    "$task-s$seed" "$1" 2>/dev/null
+}
 evaluate() {  # variant checkpoint context
-  [ -f "$dir/eval_$1/results.json" ] && return
+  measured "$1" && return
   .venv/bin/python sota-implementations/tdp/evaluate.py task="$task" profile=cpu_inv profile.inverse_context="$3" \
     evaluate.checkpoint="$2" run_dir="$dir/run" seed="$seed" 'evaluate.planners=[tdp]' evaluate.episodes=15 \
     evaluate.num_envs=5 'evaluate.planner_episodes={}' evaluate.out_dir="$dir/eval_$1" train.threads=1 \
     planners.tdp.threshold="${THRESHOLD[$task]}" logger.backend=none
+  .venv/bin/python benchmarks/inverse_context_table.py > /dev/null  # the finished row lands in the committed table
 }
-retrain() {  # context
-  [ -f "$dir/context$1.pt" ] || .venv/bin/python benchmarks/retrain_inverse.py --checkpoint "$source" \
+retrain() {  # context (not needed once its evaluation is done)
+  [ -f "$dir/context$1.pt" ] || measured "context$1" || .venv/bin/python benchmarks/retrain_inverse.py --checkpoint "$source" \
     --context "$1" --out "$dir/context$1.pt"
 }
 tasks=("$@")

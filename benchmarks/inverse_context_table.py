@@ -6,6 +6,7 @@ context 1 and one at context 2 (reading the state after next), per Table 1 cell,
 Every row's 15 episodes start from the same states as the Table 1 cell's (same evaluation seed), so each
 difference is paired per episode: against the model's own inverse dynamics run here, against the retrained
 context-1 control, and against TDP's Table 1 cell of the same task and seed (run at its own commit).
+Rows measured earlier are kept from the committed JSON; an evaluation under ``runs/inverse`` replaces its row.
 """
 from __future__ import annotations
 
@@ -25,20 +26,28 @@ def _fmt(pair: tuple[float, float] | None) -> str:
     return "-" if pair is None else f"{pair[0]:+.1f} ± {pair[1]:.1f}"
 
 
-def collect(runs: Path = ROOT / "runs" / "inverse") -> dict:
-    """Every finished evaluation under ``runs/<task>-s<seed>/eval_<variant>``, with the TDP cell beside it."""
-    cells = {}
+RESULTS = ROOT / "benchmarks" / "results" / "tdp_inv_inverse_context.json"
+KEEP = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "replan_interval",
+        "decisions_per_s", "episode_length_mean", "cpu")
+
+
+def collect(runs: Path = ROOT / "runs" / "inverse", kept: Path = RESULTS) -> dict:
+    """The rows of ``kept`` updated with every finished evaluation under ``runs/<task>-s<seed>/eval_<variant>``,
+    in the order of ``VARIANTS``, with the TDP cell beside each."""
+    rows_by_cell = {name: cell["rows"] for name, cell in json.loads(kept.read_text()).items()} if kept.exists() else {}
     for folder in sorted(p for p in runs.glob("*-s[0-9]*") if p.is_dir()):
-        task, seed = folder.name.rsplit("-s", 1)
-        rows = {}
         for variant in VARIANTS:
             path = folder / f"eval_{variant}" / "results.json"
             if path.exists():
-                rows[variant] = json.loads(path.read_text())["results"]["tdp"]
+                row = json.loads(path.read_text())["results"]["tdp"]
+                rows_by_cell.setdefault(folder.name, {})[variant] = {k: row[k] for k in KEEP if k in row}
+    cells = {}
+    for name in sorted(rows_by_cell):
+        task, seed = name.rsplit("-s", 1)
         tdp_cell = ROOT / "benchmarks" / "paper" / "results" / "cells" / task / f"s{seed}" / "tdp.json"
-        if rows:
-            cells[folder.name] = {"task": task, "seed": int(seed), "rows": rows,
-                                  "tdp_cell": json.loads(tdp_cell.read_text())["result"] if tdp_cell.exists() else None}
+        cells[name] = {"task": task, "seed": int(seed),
+                       "rows": {v: rows_by_cell[name][v] for v in VARIANTS if v in rows_by_cell[name]},
+                       "tdp_cell": json.loads(tdp_cell.read_text())["result"] if tdp_cell.exists() else None}
     return cells
 
 
@@ -64,13 +73,10 @@ def table(cells: dict) -> str:
 def main() -> dict:
     cells = collect()
     print(table(cells))
-    out = ROOT / "benchmarks" / "results" / "tdp_inv_inverse_context.json"
-    keep = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "replan_interval",
-            "decisions_per_s", "episode_length_mean", "cpu")
-    out.write_text(json.dumps({name: {"task": c["task"], "seed": c["seed"], "command": "bash benchmarks/inverse_context.sh",
-                                      "rows": {v: {k: r[k] for k in keep if k in r} for v, r in c["rows"].items()}}
-                               for name, c in cells.items()}, indent=1))
-    print(f"[inverse_context_table] {out}")
+    RESULTS.write_text(json.dumps({name: {"task": c["task"], "seed": c["seed"],
+                                          "command": "bash benchmarks/inverse_context.sh", "rows": c["rows"]}
+                                   for name, c in cells.items()}, indent=1))
+    print(f"[inverse_context_table] {RESULTS}")
     return cells
 
 

@@ -710,9 +710,15 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
 
     write("original", [10.0, 20.0, 30.0])
     write("context1", [10.0, 30.0, 30.0])
-    write("context2", [20.0, 30.0, 40.0])
-    cells = collect(tmp_path)
+    kept = tmp_path / "kept.json"  # a row measured earlier, its run folder gone, and one that a new run replaces
+    kept.write_text(json.dumps({"hopper_medium-s1": {"rows": {
+        "context2": {"returns": [20.0, 30.0, 40.0], "ref_scores": [0.0, 100.0], "score_mean": 30.0, "score_se": 0.0,
+                     "denoise_steps_per_decision": 2.5, "replan_interval": 30.0},
+        "context1": {"returns": [0.0, 0.0, 0.0], "ref_scores": [0.0, 100.0], "score_mean": 0.0, "score_se": 0.0,
+                     "denoise_steps_per_decision": 2.5, "replan_interval": 30.0}}}}))
+    cells = collect(tmp_path, kept=kept)
     assert list(cells["hopper_medium-s1"]["rows"]) == ["original", "context1", "context2"]
+    assert cells["hopper_medium-s1"]["rows"]["context1"]["returns"] == [10.0, 30.0, 30.0]
     assert cells["hopper_medium-s1"]["tdp_cell"]["episodes"] == 15  # TDP's Table 1 cell of the same task and seed
     rows = {line.split(" | ")[1]: line.split(" | ") for line in table(cells).splitlines()[2:]}
     context2 = rows["I(s_t, s_t+1, s_t+2), retrained"]

@@ -31,7 +31,6 @@ from torchrl_tdp.checkpoint import Checkpoint  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.modules import InverseDynamics  # noqa: E402
 from torchrl_tdp.objectives import InverseDynamicsLoss  # noqa: E402
-from torchrl_tdp.schema import MODEL_DEFAULTS  # noqa: E402
 
 PREFIX = "inverse_dynamics."
 FIT_BATCHES = 50
@@ -41,7 +40,7 @@ def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps
                     seed: int = 0) -> Path:
     """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``."""
     trained, trained_models, obs_norm, act_norm = load_trained(checkpoint)
-    model_cfg = {**MODEL_DEFAULTS, **trained.model_config}
+    model_cfg = trained.model_config
     if not model_cfg["states_only"]:
         raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics to retrain")
     cfg = OmegaConf.create(trained.config)

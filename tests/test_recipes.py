@@ -85,6 +85,19 @@ def test_killed_run_resumes_at_saved_step_with_same_state(maze_data, tmp_path, m
         torch.testing.assert_close(a["optimizer"]["state"][k]["exp_avg"], b["optimizer"]["state"][k]["exp_avg"])
 
 
+def test_a_checkpoint_written_before_a_model_key_existed_resumes_with_its_default(maze_data, tmp_path):
+    from torchrl_tdp.checkpoint import Checkpoint
+    from torchrl_tdp.schema import MODEL_DEFAULTS
+
+    path = train_recipe.train(config(tmp_path / "run", "train.steps=3"))
+    bundle = load_checkpoint(path)
+    older = {k: v for k, v in bundle["model_config"].items() if k not in ("inverse_context", "condition_dim")}
+    save_checkpoint(path, {**bundle, "model_config": older})
+    assert Checkpoint.load(path).model_config == bundle["model_config"]  # the missing keys read their defaults
+    assert bundle["model_config"]["inverse_context"] == MODEL_DEFAULTS["inverse_context"]
+    assert load_checkpoint(train_recipe.train(config(tmp_path / "run", "train.steps=5")))["step"] == 5
+
+
 def test_the_training_optimizer_takes_the_per_tensor_adamw_steps_to_the_bit(tmp_path):
     """The zoo's models were trained with PyTorch's per-tensor AdamW: retraining them reproduces them."""
     from torchrl_tdp.factory import make_models

@@ -22,6 +22,7 @@ import torch
 
 from torchrl_tdp.data.offline import DEFAULT_OBSERVATION_KEYS
 from torchrl_tdp.files import atomic_write
+from torchrl_tdp.schema import MODEL_DEFAULTS
 
 FORMAT = "torchrl_tdp/checkpoint/v1"
 REQUIRED = ("format", "step", "config", "obs_dim", "action_dim", "models", "normalizers")
@@ -247,12 +248,15 @@ _FIELDS = ("step", "config", "model_config", "obs_dim", "action_dim", "models", 
 
 def _from_v1(bundle: dict[str, Any]) -> Checkpoint:
     """``torchrl_tdp/checkpoint/v1``: one flat dict (older files may lack the dataset identity,
-    the observation keys, read as the loaders' default then, or the EMA)."""
+    the observation keys, read as the loaders' default then, or the EMA; a model config written before a
+    key existed reads that key's :data:`~torchrl_tdp.schema.MODEL_DEFAULTS` value)."""
     keys = bundle.get("observation_keys")
     ref = bundle.get("ref_scores")
+    model_config = bundle.get("model_config")
     return Checkpoint(
         step=bundle["step"], config=bundle["config"], obs_dim=bundle["obs_dim"], action_dim=bundle["action_dim"],
-        models=bundle["models"], normalizers=bundle["normalizers"], model_config=bundle.get("model_config"),
+        models=bundle["models"], normalizers=bundle["normalizers"],
+        model_config=None if model_config is None else {**MODEL_DEFAULTS, **model_config},
         trained_on=TrainedOn(bundle.get("dataset_id"), bundle.get("dataset_fingerprint"), bundle.get("eval_env_spec"),
                              tuple(keys) if keys else DEFAULT_OBSERVATION_KEYS, tuple(ref) if ref else None),
         ema=bundle.get("ema"), training={k: v for k, v in bundle.items() if k not in _FIELDS},

@@ -57,7 +57,6 @@ from torchrl_tdp.envs import close_env  # noqa: E402
 from torchrl_tdp.evaluation import evaluate_planner  # noqa: E402
 from torchrl_tdp.factory import make_models  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
-from torchrl_tdp.schema import MODEL_DEFAULTS  # noqa: E402
 from torchrl_tdp.zoo import file_sha256  # noqa: E402
 
 
@@ -168,7 +167,7 @@ class _Run:
         ``train.allow_other_dataset``) dataset."""
         dataset_id, expected = self.data.dataset_id, model_config(self.cfg)
         checkpoint.check_dimensions(self.dataset.obs_dim, self.dataset.action_dim, f"dataset {dataset_id}")
-        if {**MODEL_DEFAULTS, **(checkpoint.model_config or {})} != {**MODEL_DEFAULTS, **expected}:  # older: fewer keys
+        if checkpoint.model_config != expected:
             raise ValueError(
                 f"checkpoint {path} was trained with model config {checkpoint.model_config}, "
                 f"not {expected}: resume into another run_dir (or train.resume=false), or start "

@@ -103,6 +103,25 @@ def test_the_refine_depth_table_calibrates_each_depth_on_its_own_rollouts(protoc
     assert "planners.tdp.threshold=inf" in command and command[-1] == f"planners.tdp.refine_depth={depth}"
 
 
+def test_a_retrained_inverse_dynamics_cell_calibrates_and_evaluates_on_its_own_model(protocol):
+    cells = {c.name: c for c in harness.table_cells(harness.load_protocol(), "table1", ["hopper_medium"], [1])}
+    context2, own = cells["tdp_inv_context2"], cells["tdp_inv"]
+    assert context2.profile == own.profile == "cpu_inv" and context2.inverse_context == 2 and own.inverse_context is None
+    calibration = context2.dependencies()[0]
+    assert calibration.name == "calibration-cpu_inv-value@inverse_context=2" and calibration.inverse_context == 2
+    runner = harness.Runner(protocol, dry_run=True)
+    runner.run([context2])
+    assert [Path(c[1]).name for c in runner.commands] == ["train.py", "retrain_inverse.py", "evaluate.py"] * 2
+    _, calibrate_retrain, calibrate, _, retrain, evaluate = runner.commands  # a dry run: nothing made, twice
+    derived = harness.RUNS / "hopper_medium-cpu_inv-s1-inverse2.pt"
+    for make, run in ((calibrate_retrain, calibrate), (retrain, evaluate)):
+        assert Path(make[1]).name == "retrain_inverse.py" and make[make.index("--context") + 1] == "2"
+        assert make[make.index("--out") + 1] == str(derived)
+        assert make[make.index("--checkpoint") + 1] == str(harness.RUNS / "hopper_medium-cpu_inv-s1" / "checkpoint.pt")
+        assert f"evaluate.checkpoint={derived}" in run and "profile.inverse_context=2" in run
+    assert "planners.tdp.threshold=inf" in calibrate and "seed=100001" in calibrate and "seed=1" in evaluate
+
+
 def test_a_baseline_cell_averaged_over_other_checkpoints_is_stale(protocol):
     bc = next(c for c in harness.table_cells(protocol, "table1") if c.name == "bc")
     assert bc.checkpoints == 2 and bc.steps is None

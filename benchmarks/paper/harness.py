@@ -66,6 +66,8 @@ class Cell:
     then comes from rollouts of that setting, not the default's).
     ``steps``: the training steps a planner cell's model must have (``None``: any).
     ``checkpoints``: how many of a baseline's last actor checkpoints its score averages.
+    ``inverse_context``: a states-only planner cell evaluates its model with the inverse dynamics retrained to read
+    that many later states (``benchmarks/retrain_inverse.py``; ``None``: the model's own).
     """
 
     task: str
@@ -83,6 +85,7 @@ class Cell:
     steps: int | None = None
     checkpoints: int | None = None
     config: str = "config"
+    inverse_context: int | None = None
 
     @property
     def id(self) -> str:
@@ -96,16 +99,19 @@ class Cell:
         if self.calibrated is None:
             return []
         return [calibration_cell(self.task, self.seed, self.profile, self.calibrated, self.steps,
-                                 self.calibration_overrides)]
+                                 self.calibration_overrides, self.inverse_context)]
 
 
 def calibration_cell(task: str, seed: int, profile: str, criterion: str, steps: int | None = None,
-                     overrides: tuple[str, ...] = ()) -> Cell:
+                     overrides: tuple[str, ...] = (), inverse_context: int | None = None) -> Cell:
     """The calibration run of ``criterion`` on the model of (``task``, ``profile``, ``seed``), with the planner
-    ``overrides`` of the setting it calibrates (named by their last keys: ``calibration-cpu-value@refine_depth=4``)."""
-    variant = ",".join(o.rpartition(".")[2] for o in overrides)
+    ``overrides`` of the setting it calibrates (named by their last keys: ``calibration-cpu-value@refine_depth=4``)
+    and, with ``inverse_context``, the model's inverse dynamics retrained at that context (``@inverse_context=2``)."""
+    variant = ",".join([o.rpartition(".")[2] for o in overrides]
+                       + ([f"inverse_context={inverse_context}"] if inverse_context else []))
     return Cell(task, seed, f"calibration-{profile}-{criterion}" + (f"@{variant}" if variant else ""), profile=profile,
-                planner="tdp", overrides=tuple(overrides), calibrate=criterion, steps=steps)
+                planner="tdp", overrides=tuple(overrides), calibrate=criterion, steps=steps,
+                inverse_context=inverse_context)
 
 
 def planner_steps(protocol: dict, task: str) -> int:
@@ -123,7 +129,7 @@ def method_cell(protocol: dict, task: str, seed: int, method: str, name: str | N
                 quantile=protocol["calibration"]["main_quantile"] if spec.get("calibrated") else None,
                 steps=planner_steps(protocol, task) if spec.get("profile") else None,
                 checkpoints=protocol["evaluate"]["baseline_checkpoints"] if spec.get("algo") else None,
-                config=spec.get("config", "config"))
+                config=spec.get("config", "config"), inverse_context=spec.get("inverse_context"))
     fields = {**asdict(cell), "overrides": (*spec.get("overrides", ()), *overrides), **changes}
     return Cell(**fields)
 
@@ -432,7 +438,23 @@ class Runner:
         return RUNS / f"{cell.task}-{cell.profile}-s{cell.seed}"
 
     def _model(self, cell: Cell, common: list[str]) -> tuple[list[str], list[str]]:
-        """The cell's model: (the evaluate override naming its checkpoint, the training command run).
+        """The cell's model: (the evaluate overrides naming its checkpoint, the commands run to make it).
+
+        With ``cell.inverse_context``, the trained model's inverse dynamics is retrained at that context once
+        (``benchmarks/retrain_inverse.py``, into ``<model dir>-inverse<c>.pt``, denoiser and value unchanged)."""
+        checkpoint, train = self._trained_model(cell, common)
+        if cell.inverse_context is None:
+            return checkpoint, train
+        source = checkpoint[0].partition("=")[2] if checkpoint else self._rel(self.model_dir(cell) / "checkpoint.pt")
+        derived = RUNS / f"{self.model_dir(cell).name}-inverse{cell.inverse_context}.pt"
+        if not derived.exists():
+            train.append(self._exec(["benchmarks/retrain_inverse.py", "--checkpoint", source, "--context",
+                                     str(cell.inverse_context), "--threads", str(self.protocol["train"]["threads"]),
+                                     "--out", self._rel(derived)]))
+        return [f"evaluate.checkpoint={self._rel(derived)}", f"profile.inverse_context={cell.inverse_context}"], train
+
+    def _trained_model(self, cell: Cell, common: list[str]) -> tuple[list[str], list[str]]:
+        """The trained model: (the evaluate override naming its checkpoint, the training command run).
 
         A model started here (its run dir has a checkpoint) is trained or resumed to
         the task's ``train.planner_steps``. One never started here is taken from the zoo when the zoo has it
@@ -663,14 +685,15 @@ def zoo_model(name: str, zoo_dir: Path | None = None) -> tuple[Path, int] | None
 
 def update_zoo(protocol: dict, zoo_dir: Path | None = None) -> list[str]:
     """Add every model that produced a finished planner cell to the zoo, with the scores of its
-    cells; returns the names added or refreshed."""
+    cells; returns the names added or refreshed. A cell on a retrained inverse dynamics is not a score of
+    the zoo's model: ``benchmarks/retrain_inverse.py`` makes its model again from the zoo's."""
     from torchrl_tdp.zoo import add_to_zoo
 
     scores: dict[Path, dict[str, dict]] = {}
     for table in TABLES:
         for cell in table_cells(protocol, table):
             payload = read_cell(cell)
-            if payload is None or cell.profile is None or cell.calibrate is not None:
+            if payload is None or cell.profile is None or cell.calibrate is not None or cell.inverse_context:
                 continue
             r = payload["result"]
             evaluated = shlex.split(payload["commands"][-1])  # the planner settings it ran with (tdp-evaluate --cell)

@@ -31,7 +31,8 @@ seeds:                        # training seeds per task; every cell of a seed is
 # data: the dataset's own mean normalized return. overrides: hydra overrides of the method's
 # recipe (a baseline's train.py; its run dir is named by the method). calibrated: the replanning criterion whose
 # calibrated threshold (main_quantile) the planner gets. config: a planner's entry config (configs/<config>.yaml,
-# default config), for its model's training and its evaluation.
+# default config), for its model's training and its evaluation. inverse_context: the states-only model's inverse
+# dynamics retrained to read that many later states, its own calibration run beside it.
 methods:
   data: {data: true}
   bc: {algo: bc}
@@ -47,6 +48,8 @@ methods:
   tdp_unguided: {profile: cpu, planner: unguided, calibrated: value}
   tdp_bc: {profile: cpu, planner: bc, calibrated: value}
   tdp_inv: {profile: cpu_inv, planner: tdp, calibrated: value}
+  tdp_inv_context2: {profile: cpu_inv, planner: tdp, calibrated: value, inverse_context: 2}   # tdp_inv's model, its
+                              # inverse dynamics retrained to read (s_t, s_t+1, s_t+2) (benchmarks/retrain_inverse.py)
   tdp_wide: {profile: cpu_wide, planner: tdp, calibrated: value}
   tdp_wide_unguided: {profile: cpu_wide, planner: unguided, calibrated: value}
 
@@ -55,7 +58,8 @@ tables:
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, walker2d_medium, walker2d_medium_replay,
             walker2d_medium_expert, halfcheetah_medium, halfcheetah_medium_replay, halfcheetah_medium_expert,
             pointmaze_umaze, pointmaze_medium]
-    methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, dd_ref, tdp, tdp_inv]
+    methods: [data, bc, bc_nll, cql, cql_per_state, iql, td3bc, tdp_bc, tdp_unguided, diffuser, dd, dd_ref, tdp, tdp_inv,
+              tdp_inv_context2]
   fig3:                       # score vs fixed replanning interval n; TDP's automatic replanning as the dashed line
     tasks: [hopper_medium, hopper_medium_replay, hopper_medium_expert, pointmaze_umaze]
     intervals: [1, 2, 4, 8, 16]   # the paper's 32 outruns the cpu profiles' plans (H = 20: Diffuser's actions cover

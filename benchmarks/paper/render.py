@@ -32,6 +32,7 @@ NAMES = {
     "tdp_bc": "control: one unguided TDP sample (M = 1)", "tdp_unguided": "control: TDP without guidance",
     "diffuser": "Diffuser (replans every step)", "dd": "Decision Diffuser (cpu_dd: x0, mixed layouts)",
     "dd_ref": "Decision Diffuser, reference settings (dd_ref)", "tdp": "TDP", "tdp_inv": "TDP_Inv",
+    "tdp_inv_context2": "TDP_Inv, inverse dynamics retrained on (s_t, s_t+1, s_t+2)",
     "tdp_all": "TDP_All (all M carried)", "tdp_best": "TDP_Best (best 1 carried)",
     "warm_start": "Warm-Start", "tree_warm_start": "Tree-Warm-Start", "ddim": "DDIM",
     "tdp_wide": "TDP (cpu_wide)", "tdp_wide_unguided": "control: TDP without guidance (cpu_wide)",

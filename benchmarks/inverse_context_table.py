@@ -1,7 +1,7 @@
 """The table of ``benchmarks/inverse_context.sh``: TDP_Inv with its own inverse dynamics, one retrained at
 context 1 and one at context 2 (reading the state after next), per Table 1 cell, with paired differences.
 
-    python benchmarks/inverse_context_table.py    # markdown table; writes benchmarks/results/tdp_inv_inverse_context.json
+    python benchmarks/inverse_context_table.py    # markdown table; writes benchmarks/results/tdp_inv_inverse_context.{json,png}
 
 Every row's 15 episodes start from the same states as the Table 1 cell's (same evaluation seed), so each
 difference is paired per episode: against the model's own inverse dynamics run here, against the retrained
@@ -70,13 +70,41 @@ def table(cells: dict) -> str:
     return "\n".join(lines)
 
 
+def plot(cells: dict, path: Path) -> Path:
+    """Each cell's score ± se per inverse dynamics, with TDP's Table 1 cell beside them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [*VARIANTS, "tdp"]
+    labels = {**LABELS, "tdp": "TDP's Table 1 cell"}
+    fig, ax = plt.subplots(figsize=(1.6 + 1.7 * len(cells), 3.6))
+    width = 0.8 / len(series)
+    for i, variant in enumerate(series):
+        rows = [c["tdp_cell"] if variant == "tdp" else c["rows"].get(variant) for c in cells.values()]
+        xs = [k + (i - (len(series) - 1) / 2) * width for k, row in enumerate(rows) if row]
+        ax.bar(xs, [r["score_mean"] for r in rows if r], width, yerr=[r["score_se"] for r in rows if r],
+               capsize=2, label=labels[variant], color=f"C{i}")
+    ax.set_xticks(range(len(cells)), [name.replace("_", " ") for name in cells], fontsize=8)
+    ax.set_ylabel("normalized score (15 episodes)")
+    ax.set_title("TDP_Inv: its own inverse dynamics, retrained at context 1 and 2", fontsize=9)
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_ylim(0, 1.4 * ax.get_ylim()[1])  # room for the legend above the bars
+    ax.legend(fontsize=7, loc="upper left", ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main() -> dict:
     cells = collect()
     print(table(cells))
     RESULTS.write_text(json.dumps({name: {"task": c["task"], "seed": c["seed"],
                                           "command": "bash benchmarks/inverse_context.sh", "rows": c["rows"]}
                                    for name, c in cells.items()}, indent=1))
-    print(f"[inverse_context_table] {RESULTS}")
+    print(f"[inverse_context_table] {RESULTS}, {plot(cells, RESULTS.with_suffix('.png'))}")
     return cells
 
 

@@ -736,3 +736,6 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
     rows = {line.split(" | ")[1]: line.split(" | ") for line in table(cells).splitlines()[2:]}
     context2 = rows["I(s_t, s_t+1, s_t+2), retrained"]
     assert context2[5:7] == ["+10.0 ± 0.0", "+6.7 ± 3.3"]  # vs its own: 10, 10, 10; vs context 1: 10, 0, 10
+    from inverse_context_table import plot
+
+    assert plot(cells, tmp_path / "plot.png").stat().st_size > 0

@@ -120,6 +120,14 @@ def test_a_retrained_inverse_dynamics_cell_calibrates_and_evaluates_on_its_own_m
         assert make[make.index("--checkpoint") + 1] == str(harness.RUNS / "hopper_medium-cpu_inv-s1" / "checkpoint.pt")
         assert f"evaluate.checkpoint={derived}" in run and "profile.inverse_context=2" in run
     assert "planners.tdp.threshold=inf" in calibrate and "seed=100001" in calibrate and "seed=1" in evaluate
+    from torchrl_tdp.checkpoint import save_checkpoint
+
+    for step, retrained in ((context2.steps, []), (context2.steps - 1, ["retrain_inverse.py"])):  # kept; made again
+        bundle = {"step": step, "config": {}, "obs_dim": 11, "action_dim": 3, "models": {}, "normalizers": {}}
+        save_checkpoint(derived, bundle)
+        runner = harness.Runner(protocol, dry_run=True)
+        runner._planner(context2)
+        assert [Path(c[1]).name for c in runner.commands] == ["train.py", *retrained, "evaluate.py"]
 
 
 def test_a_baseline_cell_averaged_over_other_checkpoints_is_stale(protocol):

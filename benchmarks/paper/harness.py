@@ -441,13 +441,16 @@ class Runner:
         """The cell's model: (the evaluate overrides naming its checkpoint, the commands run to make it).
 
         With ``cell.inverse_context``, the trained model's inverse dynamics is retrained at that context once
-        (``benchmarks/retrain_inverse.py``, into ``<model dir>-inverse<c>.pt``, denoiser and value unchanged)."""
+        (``benchmarks/retrain_inverse.py``, into ``<model dir>-inverse<c>.pt``, denoiser and value unchanged), and
+        again when the file holds a model of other steps than the protocol's."""
+        from torchrl_tdp.checkpoint import load_checkpoint
+
         checkpoint, train = self._trained_model(cell, common)
         if cell.inverse_context is None:
             return checkpoint, train
         source = checkpoint[0].partition("=")[2] if checkpoint else self._rel(self.model_dir(cell) / "checkpoint.pt")
         derived = RUNS / f"{self.model_dir(cell).name}-inverse{cell.inverse_context}.pt"
-        if not derived.exists():
+        if not derived.exists() or load_checkpoint(derived)["step"] != cell.steps:
             train.append(self._exec(["benchmarks/retrain_inverse.py", "--checkpoint", source, "--context",
                                      str(cell.inverse_context), "--threads", str(self.protocol["train"]["threads"]),
                                      "--out", self._rel(derived)]))

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # TDP_Inv with an inverse dynamics that also reads the state after next (issue 51, item 2), against the
 # same model's own inverse dynamics and one retrained the same way at context 1 (the control for the
-# retraining), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
+# retraining), and one at context 2 trained on s_t+2 at the noise level TDP_Inv's plan holds it (level kappa), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
 # episodes, one thread per job. Each step is skipped when its output exists, so a killed chain resumes
 # at the unfinished step. Give the cells to run as arguments (default: all four below, in order).
 #   nohup bash benchmarks/inverse_context.sh hopper_medium_replay > runs/inverse/chain.log 2>&1 &
-# Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2>/results.json (BENCHMARKS.md,
+# Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2|context2_matched>/results.json (BENCHMARKS.md,
 # "TDP_Inv with an inverse dynamics that reads the state after next"). A row already in
 # benchmarks/results/tdp_inv_inverse_context.json (written by inverse_context_table.py) is not run again.
 set -euo pipefail
@@ -27,9 +27,9 @@ evaluate() {  # variant checkpoint context
     planners.tdp.threshold="${THRESHOLD[$task]}" logger.backend=none
   .venv/bin/python benchmarks/inverse_context_table.py > /dev/null  # the finished row lands in the committed table
 }
-retrain() {  # context (not needed once its evaluation is done)
-  [ -f "$dir/context$1.pt" ] || measured "context$1" || .venv/bin/python benchmarks/retrain_inverse.py --checkpoint "$source" \
-    --context "$1" --out "$dir/context$1.pt"
+retrain() {  # variant context [flags] (not needed once its evaluation is done)
+  [ -f "$dir/$1.pt" ] || measured "$1" || .venv/bin/python benchmarks/retrain_inverse.py --checkpoint "$source" \
+    --context "$2" "${@:3}" --out "$dir/$1.pt"
 }
 tasks=("$@")
 [ ${#tasks[@]} -gt 0 ] || tasks=(hopper_medium hopper_medium_replay hopper_medium_expert walker2d_medium)
@@ -38,9 +38,11 @@ for task in "${tasks[@]}"; do
   source="zoo/$task-cpu_inv-s$seed.pt"
   dir="runs/inverse/$task-s$seed"
   mkdir -p "$dir"
-  retrain 2
+  retrain context2 2
   evaluate context2 "$dir/context2.pt" 2
-  retrain 1
+  retrain context1 1
   evaluate context1 "$dir/context1.pt" 1
   evaluate original "$source" 1  # on this machine kind the Table 1 cell's own episodes, to the bit
+  retrain context2_matched 2 --noise-matched  # s_t+2 trained at the noise level the plan holds it
+  evaluate context2_matched "$dir/context2_matched.pt" 2
 done

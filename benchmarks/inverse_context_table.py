@@ -1,5 +1,6 @@
 """The table of ``benchmarks/inverse_context.sh``: TDP_Inv with its own inverse dynamics, one retrained at
-context 1 and one at context 2 (reading the state after next), per Table 1 cell, with paired differences.
+context 1 and two at context 2 (reading the state after next: trained on it clean, or at the noise level the
+plan holds it), per Table 1 cell, with paired differences.
 
     python benchmarks/inverse_context_table.py    # markdown table; writes benchmarks/results/tdp_inv_inverse_context.{json,png}
 
@@ -17,9 +18,10 @@ from torchrl_tdp.evaluation import paired_difference
 
 ROOT = Path(__file__).resolve().parents[1]
 
-VARIANTS = ("original", "context1", "context2")
+VARIANTS = ("original", "context1", "context2", "context2_matched")
 LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",
-          "context2": "I(s_t, s_t+1, s_t+2), retrained"}
+          "context2": "I(s_t, s_t+1, s_t+2), retrained",
+          "context2_matched": "I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level"}
 
 
 def _fmt(pair: tuple[float, float] | None) -> str:
@@ -53,20 +55,22 @@ def collect(runs: Path = ROOT / "runs" / "inverse", kept: Path = RESULTS) -> dic
 
 def table(cells: dict) -> str:
     lines = ["| cell | inverse dynamics | score ± se | calls / decision | replan interval | paired vs its own "
-             "| paired vs retrained context 1 | paired vs TDP's cell |", "|---|---|---|---|---|---|---|---|"]
+             "| paired vs retrained context 1 | paired vs context 2 on clean s_t+2 | paired vs TDP's cell |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, cell in cells.items():
         rows, tdp = cell["rows"], cell["tdp_cell"]
         for variant, row in rows.items():
             own = paired_difference(row, rows["original"]) if "original" in rows and variant != "original" else None
-            c1 = paired_difference(row, rows["context1"]) if "context1" in rows and variant == "context2" else None
+            c1 = paired_difference(row, rows["context1"]) if "context1" in rows and variant.startswith("context2") else None
+            c2 = paired_difference(row, rows["context2"]) if "context2" in rows and variant == "context2_matched" else None
             lines.append(
                 f"| {name} | {LABELS[variant]} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | "
                 f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.0f} | {_fmt(own)} | {_fmt(c1)} | "
-                f"{_fmt(paired_difference(row, tdp) if tdp else None)} |")
+                f"{_fmt(c2)} | {_fmt(paired_difference(row, tdp) if tdp else None)} |")
         if tdp:
             lines.append(f"| {name} | TDP's Table 1 cell (state-action plans) | {tdp['score_mean']:.1f} ± "
                          f"{tdp['score_se']:.1f} | {tdp['denoise_steps_per_decision']:.2f} | "
-                         f"{tdp['replan_interval']:.0f} | | | |")
+                         f"{tdp['replan_interval']:.0f} | | | | |")
     return "\n".join(lines)
 
 
@@ -88,7 +92,8 @@ def plot(cells: dict, path: Path) -> Path:
                capsize=2, label=labels[variant], color=f"C{i}")
     ax.set_xticks(range(len(cells)), [name.replace("_", " ") for name in cells], fontsize=8)
     ax.set_ylabel("normalized score (15 episodes)")
-    ax.set_title("TDP_Inv: its own inverse dynamics, retrained at context 1 and 2", fontsize=9)
+    ax.set_title("TDP_Inv: its own inverse dynamics, retrained at context 1 and 2 (s_t+2 clean or at its plan level)",
+                 fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     ax.set_ylim(0, 1.4 * ax.get_ylim()[1])  # room for the legend above the bars
     ax.legend(fontsize=7, loc="upper left", ncol=2)

@@ -10,7 +10,9 @@ clipping and EMA, ``--steps`` default the checkpoint's training steps), and writ
 that model in place of its inverse dynamics (its EMA weights where the file holds EMA weights) and ``inverse_context`` = c in
 its model config. The denoiser and value weights are the checkpoint's. Retraining at the checkpoint's
 own context is the control: it separates what the context changes from what a second training
-changes. Evaluate the result with ``evaluate.py evaluate.checkpoint=<out> profile.inverse_context=<c>``.
+changes. ``--noise-matched`` trains on each input state at the noise level TDP_Inv's finished plan holds it
+(``s_{t+2}`` at level ``kappa``: :func:`~torchrl_tdp.diffusion.plan_levels`), the inputs the planner acts on.
+Evaluate the result with ``evaluate.py evaluate.checkpoint=<out> profile.inverse_context=<c>``.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 from utils import LossSum, Update, make_dataset, make_ema, make_offline_data, make_optimizer  # noqa: E402
 
 from torchrl_tdp.checkpoint import Checkpoint  # noqa: E402
+from torchrl_tdp.diffusion import DiffusionSchedule, derive_kappa, plan_levels  # noqa: E402
 from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.modules import InverseDynamics  # noqa: E402
 from torchrl_tdp.objectives import InverseDynamicsLoss  # noqa: E402
@@ -36,9 +39,17 @@ PREFIX = "inverse_dynamics."
 FIT_BATCHES = 50
 
 
+def acting_levels(model_cfg: dict, context: int) -> list[int]:
+    """The noise levels of ``s_t .. s_t+context`` in TDP_Inv's finished plan (two positions per level)."""
+    horizon, num_steps = model_cfg["horizon"], model_cfg["num_steps"]
+    kappa = model_cfg["kappa"] or derive_kappa(horizon, num_steps, 2)
+    return plan_levels(horizon, kappa, num_steps, 2)[: context + 1].tolist()
+
+
 def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps: int | None = None,
-                    seed: int = 0) -> Path:
-    """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``."""
+                    seed: int = 0, noise_matched: bool = False) -> Path:
+    """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``
+    (on inputs at TDP_Inv's acting levels with ``noise_matched``)."""
     trained, trained_models, obs_norm, act_norm = load_trained(checkpoint)
     model_cfg = trained.model_config
     if not model_cfg["states_only"]:
@@ -53,8 +64,10 @@ def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps
     dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm))
     inverse = InverseDynamics(dataset.obs_dim, dataset.action_dim, hidden_dim=model_cfg["inverse_hidden"], context=context)
     models = torch.nn.ModuleDict({"inverse_dynamics": inverse})
-    loss = LossSum(torch.nn.ModuleDict({"inverse_dynamics": InverseDynamicsLoss(inverse, dataset.obs_dim,
-                                                                                dataset.action_dim)}))
+    input_levels = acting_levels(model_cfg, context) if noise_matched else [0] * (context + 1)
+    loss = LossSum(torch.nn.ModuleDict({"inverse_dynamics": InverseDynamicsLoss(
+        inverse, dataset.obs_dim, dataset.action_dim, input_levels=input_levels,
+        schedule=DiffusionSchedule(model_cfg["num_steps"]))}))
     ema = make_ema(cfg, models)
     train = cfg.train
     update = Update(loss, models, make_optimizer(cfg, models), ema, train.grad_clip, train.ema_every, train.ema_start)
@@ -81,10 +94,10 @@ def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps
         normalizers=trained.normalizers, model_config={**model_cfg, "inverse_context": context},
         trained_on=trained.trained_on, versions=trained.versions,
         training={"inverse_retrained": {"from": str(checkpoint), "from_sha256": trained.sha256, "context": context,
-                                        "steps": steps, "seed": seed, **fit}},
+                                        "steps": steps, "seed": seed, "input_levels": input_levels, **fit}},
     )
     path = result.save(out)
-    print(f"[retrain_inverse] {path}: context {context}, {steps} steps; inverse-dynamics loss on "
+    print(f"[retrain_inverse] {path}: context {context}, input levels {input_levels}, {steps} steps; inverse-dynamics loss on "
           f"{FIT_BATCHES} fresh batches: {fit['loss_new']:.4f} (the checkpoint's own: {fit['loss_checkpoint']:.4f})")
     return path
 
@@ -108,11 +121,13 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--context", type=int, default=1, help="later states the new inverse dynamics reads")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the checkpoint's)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise-matched", action="store_true",
+                        help="train on each input state at the noise level TDP_Inv's plan holds it")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    return retrain_inverse(args.checkpoint, args.context, args.out, args.steps, args.seed)
+    return retrain_inverse(args.checkpoint, args.context, args.out, args.steps, args.seed, args.noise_matched)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_tdp.diffusion import DiffusionSchedule
 from torchrl_tdp.modules import InverseDynamics, TemporalUnet, ValueNetwork
 from torchrl_tdp.objectives import InverseDynamicsLoss, TemporalDiffusionLoss, ValueGuideLoss
 
@@ -188,6 +189,33 @@ def test_inverse_dynamics_loss_with_context_two_is_the_mean_over_triples_of_real
     torch.testing.assert_close(mean, per_triple.sum() / (valid.sum() * ACT))
     with pytest.raises(ValueError, match="at least 3 steps"):
         InverseDynamicsLoss(inv, OBS, ACT)(td[:, :2])
+
+
+def test_inverse_dynamics_loss_reads_each_input_at_its_noise_level():
+    td = toy_segments(8, torch.Generator().manual_seed(0))
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8, context=2)
+    schedule = DiffusionSchedule(K)
+    noised = InverseDynamicsLoss(inv, OBS, ACT, reduction="none", input_levels=(0, 0, 2), schedule=schedule)
+    torch.manual_seed(3)
+    per_triple = noised(td)["loss_inverse_dynamics"]
+    obs, act = td["observation"], td["action"]
+    torch.manual_seed(3)
+    noise = torch.randn_like(obs[:, 2:])
+    abar = schedule.alphas_cumprod[2]
+    valid = (td["mask"][:, :-2] & td["mask"][:, 1:-1] & td["mask"][:, 2:]).unsqueeze(-1)
+    with torch.no_grad():  # q(s_t+2 at level 2 | s_t+2); s_t and s_t+1 clean
+        expected = (inv(obs[:, :-2], obs[:, 1:-1], abar.sqrt() * obs[:, 2:] + (1 - abar).sqrt() * noise) - act[:, :-2]) ** 2
+    torch.testing.assert_close(per_triple, expected * valid)
+    clean = InverseDynamicsLoss(inv, OBS, ACT, reduction="none")(td)["loss_inverse_dynamics"]
+    assert not torch.allclose(per_triple, clean)
+    at_zero = InverseDynamicsLoss(inv, OBS, ACT, reduction="none", input_levels=(0, 0, 0), schedule=schedule)
+    torch.testing.assert_close(at_zero(td)["loss_inverse_dynamics"], clean)
+    with pytest.raises(ValueError, match="2 levels for an inverse dynamics reading 3 states"):
+        InverseDynamicsLoss(inv, OBS, ACT, input_levels=(0, 2), schedule=schedule)
+    with pytest.raises(ValueError, match="pass the diffusion schedule"):
+        InverseDynamicsLoss(inv, OBS, ACT, input_levels=(0, 0, 2))
+    with pytest.raises(ValueError, match="must lie in 0..8"):
+        InverseDynamicsLoss(inv, OBS, ACT, input_levels=(0, 0, 9), schedule=schedule)
 
 
 def test_empty_and_all_padding_batches_are_refused():

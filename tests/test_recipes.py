@@ -317,6 +317,10 @@ def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
     assert new.training["inverse_retrained"]["steps"] == 3
     context2 = make_planners(cfg, ["tdp"], new_models, new, obs_norm, act_norm, None)["tdp"]
     assert context2.inverse_context == 2
+    matched = load_trained(retrain_inverse(ckpt, context=2, out=tmp_path / "matched.pt", steps=3, noise_matched=True))[0]
+    # trained on the levels at which the planner holds the states it acts on
+    assert matched.training["inverse_retrained"]["input_levels"] == context2.final_levels[:3].tolist() == [0, 0, 2]
+    assert new.training["inverse_retrained"]["input_levels"] == [0, 0, 0]
     env = make_eval_env(new, num_envs=1, primer_from=context2, max_steps=3)
     assert env.rollout(3, context2, break_when_any_done=False)["action"].isfinite().all()
     env.close()
@@ -723,6 +727,7 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
 
     write("original", [10.0, 20.0, 30.0])
     write("context1", [10.0, 30.0, 30.0])
+    write("context2_matched", [20.0, 40.0, 40.0])
     kept = tmp_path / "kept.json"  # a row measured earlier, its run folder gone, and one that a new run replaces
     kept.write_text(json.dumps({"hopper_medium-s1": {"rows": {
         "context2": {"returns": [20.0, 30.0, 40.0], "ref_scores": [0.0, 100.0], "score_mean": 30.0, "score_se": 0.0,
@@ -730,12 +735,14 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
         "context1": {"returns": [0.0, 0.0, 0.0], "ref_scores": [0.0, 100.0], "score_mean": 0.0, "score_se": 0.0,
                      "denoise_steps_per_decision": 2.5, "replan_interval": 30.0}}}}))
     cells = collect(tmp_path, kept=kept)
-    assert list(cells["hopper_medium-s1"]["rows"]) == ["original", "context1", "context2"]
+    assert list(cells["hopper_medium-s1"]["rows"]) == ["original", "context1", "context2", "context2_matched"]
     assert cells["hopper_medium-s1"]["rows"]["context1"]["returns"] == [10.0, 30.0, 30.0]
     assert cells["hopper_medium-s1"]["tdp_cell"]["episodes"] == 15  # TDP's Table 1 cell of the same task and seed
     rows = {line.split(" | ")[1]: line.split(" | ") for line in table(cells).splitlines()[2:]}
     context2 = rows["I(s_t, s_t+1, s_t+2), retrained"]
-    assert context2[5:7] == ["+10.0 ± 0.0", "+6.7 ± 3.3"]  # vs its own: 10, 10, 10; vs context 1: 10, 0, 10
+    assert context2[5:8] == ["+10.0 ± 0.0", "+6.7 ± 3.3", "-"]  # vs its own: 10, 10, 10; vs context 1: 10, 0, 10
+    matched = rows["I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level"]
+    assert matched[6:8] == ["+10.0 ± 0.0", "+3.3 ± 3.3"]  # vs context 1: 10, 10, 10; vs context 2: 0, 10, 0
     from inverse_context_table import plot
 
     assert plot(cells, tmp_path / "plot.png").stat().st_size > 0

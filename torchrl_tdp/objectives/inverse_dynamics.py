@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -10,6 +11,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_tdp.diffusion import DiffusionSchedule
 from torchrl_tdp.objectives.common import REDUCTIONS, get_checked, segment_mask
 
 
@@ -23,6 +25,12 @@ class InverseDynamicsLoss(LossModule):
         reduction: ``"mean"`` over valid windows, ``"sum"``, or ``"none"`` (``[*B, H - c, act]``,
             zero on invalid windows).
         validate: check every batch for NaN/inf (one host sync per entry).
+        input_levels: the noise level of each input ``s_t, ..., s_{t+c}`` (``c + 1`` ints in
+            ``0..schedule.num_steps``) as the planner that acts through the model holds it: each
+            state is drawn from ``q(s_k | s)`` at its level before the model reads it (TDP_Inv's
+            plan holds ``s_{t+2}`` at level 2, see :func:`~torchrl_tdp.diffusion.plan_levels`).
+            Default: every input clean, as the papers train it.
+        schedule: the diffusion schedule of ``input_levels`` (required when one is above 0).
 
     Returns ``loss_inverse_dynamics``. Segments may have any leading batch shape ``[*B, H]``.
 
@@ -47,9 +55,23 @@ class InverseDynamicsLoss(LossModule):
 
     def __init__(
         self, inverse_dynamics: nn.Module, obs_dim: int, action_dim: int, *, reduction: str | None = None,
-        validate: bool = True,
+        validate: bool = True, input_levels: Sequence[int] | None = None, schedule: DiffusionSchedule | None = None,
     ):
         super().__init__()
+        context = getattr(inverse_dynamics, "context", 1)
+        if input_levels is not None:
+            input_levels = [int(level) for level in input_levels]
+            if len(input_levels) != context + 1:
+                raise ValueError(f"input_levels gives {len(input_levels)} levels for an inverse dynamics reading "
+                                 f"{context + 1} states (s_t .. s_t+{context})")
+            if any(input_levels) and schedule is None:
+                raise ValueError(f"input_levels {input_levels} noise the inputs: pass the diffusion schedule")
+            top = schedule.num_steps if schedule is not None else 0
+            if not all(0 <= level <= top for level in input_levels):
+                raise ValueError(f"input_levels {input_levels} must lie in 0..{top} (the schedule's levels)")
+        self.input_levels = input_levels if input_levels is not None and any(input_levels) else None
+        abar = schedule.alphas_cumprod[self.input_levels] if self.input_levels is not None else torch.ones(0)
+        self.register_buffer("_input_abar", abar, persistent=False)  # [c + 1]: abar at each input's level
         self.inverse_dynamics = inverse_dynamics
         self.obs_dim = obs_dim
         self.action_dim = action_dim
@@ -82,7 +104,11 @@ class InverseDynamicsLoss(LossModule):
         valid = torch.stack([mask[..., w] for w in windows]).all(0).unsqueeze(-1).float()
         if self.validate and not bool(valid.any()):
             raise ValueError(f"the mask {keys.mask!r} leaves no {context + 1} consecutive real steps: nothing to learn from")
-        pred = self.inverse_dynamics(*(obs[..., w, :] for w in windows))
+        states = [obs[..., w, :] for w in windows]
+        if self.input_levels is not None:
+            states = [s if level == 0 else abar.sqrt() * s + (1 - abar).sqrt() * torch.randn_like(s)
+                      for s, level, abar in zip(states, self.input_levels, self._input_abar)]
+        pred = self.inverse_dynamics(*states)
         sq_err = ((pred - act[..., windows[0], :]) ** 2) * valid
         if self.reduction == "mean":
             loss = sq_err.sum() / (valid.sum() * self.action_dim).clamp(min=1.0)

@@ -714,6 +714,32 @@ def test_the_decision_profile_splits_a_refinement_into_its_stages():
     assert 0 < out["  of which the guide's value and gradient"] < out["guided step (reverse_step)"]
 
 
+def test_the_dd_ref_departures_table_pairs_each_variant_with_dd_refs_cell_at_its_interval(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dd_ref_departures_table import collect, table
+
+    def row(returns):
+        return {"returns": returns, "ref_scores": [0.0, 100.0], "score_mean": sum(returns) / len(returns),
+                "score_se": 0.0, "episode_length_mean": 100.0}
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    (cells / "dd_ref.json").write_text(json.dumps({"result": row([10.0, 10.0, 10.0])}))
+    (cells / "dd_ref@n=4.json").write_text(json.dumps({"result": row([20.0, 20.0, 20.0])}))
+    for n, returns in ((1, [40.0, 50.0, 60.0]), (4, [20.0, 30.0, 40.0])):
+        folder = tmp_path / "runs" / "hopper_medium-dd_ref_x0-s0" / f"eval_n{n}"
+        folder.mkdir(parents=True)
+        (folder / "results.json").write_text(json.dumps({"results": {"dd": row(returns)}}))
+    kept = tmp_path / "kept.json"  # measured earlier, its run folder gone
+    kept.write_text(json.dumps({"mixed": {"n1": row([10.0, 13.0, 10.0])}}))
+    rows = collect(tmp_path / "runs", kept=kept)
+    assert list(rows) == ["x0", "mixed"] and list(rows["x0"]) == ["n1", "n4"]
+    lines = {(line.split(" | ")[0], line.split(" | ")[1]): line.split(" | ") for line in table(rows, cells).splitlines()[2:]}
+    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "1"][4] == "+40.0 ± 5.8 |"  # 30, 40, 50 vs the n = 1 cell
+    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "4"][4] == "+10.0 ± 5.8 |"  # 0, 10, 20 vs the n = 4 cell
+    assert lines["| `dd_ref` with mixed layouts (dd_ref: uniform only)", "1"][4] == "+1.0 ± 1.0 |"
+
+
 def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_the_control(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from inverse_context_table import collect, table

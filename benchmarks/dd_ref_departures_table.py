@@ -1,0 +1,68 @@
+"""The table of ``benchmarks/dd_ref_departures.sh``: the ``dd_ref`` model with one of its training settings
+put back to ``cpu_dd``'s (x0 prediction, the Gaussian normalizer, mixed layouts), replanning every step and
+every 4 steps, each paired over the same 15 Hopper medium episodes with ``dd_ref``'s own cell at that interval.
+
+    python benchmarks/dd_ref_departures_table.py    # markdown table; writes benchmarks/results/dd_ref_departures.json
+
+Rows measured earlier are kept from the committed JSON; an evaluation under ``runs/dd_ref`` replaces its row.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from torchrl_tdp.evaluation import paired_difference
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "dd_ref_departures.json"
+CELLS = ROOT / "benchmarks" / "paper" / "results" / "cells" / "hopper_medium" / "s0"
+VARIANTS = {"x0": "x0 prediction (dd_ref: epsilon)", "gaussian": "Gaussian normalizer, no clamp (dd_ref: CDF, clamped)",
+            "mixed": "mixed layouts (dd_ref: uniform only)"}
+INTERVALS = (1, 4)
+KEEP = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "decisions_per_s",
+        "episode_length_mean", "cpu")
+
+
+def reference_cell(n: int, cells: Path = CELLS) -> dict:
+    """``dd_ref``'s own Table 1 (n = 1) or Fig. 3 (n = 4) cell."""
+    return json.loads((cells / ("dd_ref.json" if n == 1 else f"dd_ref@n={n}.json")).read_text())["result"]
+
+
+def collect(runs: Path = ROOT / "runs" / "dd_ref", kept: Path = RESULTS) -> dict:
+    """``{variant: {"n1": row, "n4": row}}``: the rows of ``kept`` updated with every finished evaluation
+    ``runs/hopper_medium-dd_ref_<variant>-s0/eval_n<n>/results.json``."""
+    rows = json.loads(kept.read_text()) if kept.exists() else {}
+    for variant in VARIANTS:
+        for n in INTERVALS:
+            path = runs / f"hopper_medium-dd_ref_{variant}-s0" / f"eval_n{n}" / "results.json"
+            if path.exists():
+                row = json.loads(path.read_text())["results"]["dd"]
+                rows.setdefault(variant, {})[f"n{n}"] = {k: row[k] for k in KEEP if k in row}
+    return {v: {f"n{n}": rows[v][f"n{n}"] for n in INTERVALS if f"n{n}" in rows[v]} for v in VARIANTS if v in rows}
+
+
+def table(rows: dict, cells: Path = CELLS) -> str:
+    lines = ["| model | replan every | score ± se | episode length | paired vs dd_ref's cell |", "|---|---|---|---|---|"]
+    for n in INTERVALS:
+        ref = reference_cell(n, cells)
+        lines.append(f"| `dd_ref` (its cell) | {n} | {ref['score_mean']:.1f} ± {ref['score_se']:.1f} | "
+                     f"{ref['episode_length_mean']:.0f} | - |")
+        for variant, by_n in rows.items():
+            if f"n{n}" in by_n:
+                row = by_n[f"n{n}"]
+                diff, se = paired_difference(row, ref)
+                lines.append(f"| `dd_ref` with {VARIANTS[variant]} | {n} | {row['score_mean']:.1f} ± "
+                             f"{row['score_se']:.1f} | {row['episode_length_mean']:.0f} | {diff:+.1f} ± {se:.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> dict:
+    rows = collect()
+    print(table(rows))
+    RESULTS.write_text(json.dumps(rows, indent=1))
+    print(f"[dd_ref_departures_table] {RESULTS}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

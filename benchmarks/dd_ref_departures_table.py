@@ -1,6 +1,7 @@
-"""The table of ``benchmarks/dd_ref_departures.sh``: the ``dd_ref`` model with one of its training settings
-put back to ``cpu_dd``'s (x0 prediction, the Gaussian normalizer, mixed layouts), replanning every step and
-every 4 steps, each paired over the same 15 Hopper medium episodes with ``dd_ref``'s own cell at that interval.
+"""The table of ``benchmarks/dd_ref_departures.sh``: the ``dd_ref`` model with one setting changed (x0
+prediction; DD's 200 diffusion steps; from the x0 model, ``cpu_dd``'s Gaussian normalizer or mixed layouts),
+replanning every step and every 4 steps, each paired over the same Hopper medium episodes with the model it
+departs from at that interval (``dd_ref``'s own cell, or the x0 row).
 
     python benchmarks/dd_ref_departures_table.py    # markdown table; writes benchmarks/results/dd_ref_departures.json
 
@@ -16,8 +17,10 @@ from torchrl_tdp.evaluation import paired_difference
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "dd_ref_departures.json"
 CELLS = ROOT / "benchmarks" / "paper" / "results" / "cells" / "hopper_medium" / "s0"
-VARIANTS = {"x0": "x0 prediction (dd_ref: epsilon)", "gaussian": "Gaussian normalizer, no clamp (dd_ref: CDF, clamped)",
-            "mixed": "mixed layouts (dd_ref: uniform only)"}
+VARIANTS = {"x0": "x0 prediction (dd_ref: epsilon)", "k200": "200 diffusion steps, DD's (dd_ref: 20)",
+            "x0_gaussian": "x0 prediction, Gaussian normalizer, no clamp (dd_ref: CDF, clamped)",
+            "x0_mixed": "x0 prediction, mixed layouts (dd_ref: uniform only)"}
+BASE = {"x0_gaussian": "x0", "x0_mixed": "x0"}  # the model a variant departs from (default: dd_ref's cell)
 INTERVALS = (1, 4)
 KEEP = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "decisions_per_s",
         "episode_length_mean", "cpu")
@@ -42,17 +45,19 @@ def collect(runs: Path = ROOT / "runs" / "dd_ref", kept: Path = RESULTS) -> dict
 
 
 def table(rows: dict, cells: Path = CELLS) -> str:
-    lines = ["| model | replan every | score ± se | episode length | paired vs dd_ref's cell |", "|---|---|---|---|---|"]
+    lines = ["| model | replan every | episodes | score ± se | episode length | paired vs the model it departs from |",
+             "|---|---|---|---|---|---|"]
     for n in INTERVALS:
         ref = reference_cell(n, cells)
-        lines.append(f"| `dd_ref` (its cell) | {n} | {ref['score_mean']:.1f} ± {ref['score_se']:.1f} | "
-                     f"{ref['episode_length_mean']:.0f} | - |")
+        lines.append(f"| `dd_ref` (its cell) | {n} | {len(ref['returns'])} | {ref['score_mean']:.1f} ± "
+                     f"{ref['score_se']:.1f} | {ref['episode_length_mean']:.0f} | - |")
         for variant, by_n in rows.items():
+            base = rows.get(BASE[variant], {}).get(f"n{n}") if variant in BASE else ref
             if f"n{n}" in by_n:
                 row = by_n[f"n{n}"]
-                diff, se = paired_difference(row, ref)
-                lines.append(f"| `dd_ref` with {VARIANTS[variant]} | {n} | {row['score_mean']:.1f} ± "
-                             f"{row['score_se']:.1f} | {row['episode_length_mean']:.0f} | {diff:+.1f} ± {se:.1f} |")
+                paired = "-" if base is None else "{:+.1f} ± {:.1f}".format(*paired_difference(row, base))
+                lines.append(f"| `dd_ref` with {VARIANTS[variant]} | {n} | {len(row['returns'])} | {row['score_mean']:.1f} ± "
+                             f"{row['score_se']:.1f} | {row['episode_length_mean']:.0f} | {paired} |")
     return "\n".join(lines)
 
 

@@ -731,13 +731,15 @@ def test_the_dd_ref_departures_table_pairs_each_variant_with_dd_refs_cell_at_its
         folder.mkdir(parents=True)
         (folder / "results.json").write_text(json.dumps({"results": {"dd": row(returns)}}))
     kept = tmp_path / "kept.json"  # measured earlier, its run folder gone
-    kept.write_text(json.dumps({"mixed": {"n1": row([10.0, 13.0, 10.0])}}))
+    kept.write_text(json.dumps({"x0_mixed": {"n1": row([40.0, 53.0, 60.0])}, "k200": {"n4": row([23.0, 20.0])}}))
     rows = collect(tmp_path / "runs", kept=kept)
-    assert list(rows) == ["x0", "mixed"] and list(rows["x0"]) == ["n1", "n4"]
+    assert list(rows) == ["x0", "k200", "x0_mixed"] and list(rows["x0"]) == ["n1", "n4"]
     lines = {(line.split(" | ")[0], line.split(" | ")[1]): line.split(" | ") for line in table(rows, cells).splitlines()[2:]}
-    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "1"][4] == "+40.0 ± 5.8 |"  # 30, 40, 50 vs the n = 1 cell
-    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "4"][4] == "+10.0 ± 5.8 |"  # 0, 10, 20 vs the n = 4 cell
-    assert lines["| `dd_ref` with mixed layouts (dd_ref: uniform only)", "1"][4] == "+1.0 ± 1.0 |"
+    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "1"][5] == "+40.0 ± 5.8 |"  # 30, 40, 50 vs the n = 1 cell
+    assert lines["| `dd_ref` with x0 prediction (dd_ref: epsilon)", "4"][5] == "+10.0 ± 5.8 |"  # 0, 10, 20 vs the n = 4 cell
+    assert lines["| `dd_ref` with 200 diffusion steps, DD's (dd_ref: 20)", "4"][2:6:3] == ["2", "+1.5 ± 1.5 |"]  # its 2 episodes
+    x0_mixed = "| `dd_ref` with x0 prediction, mixed layouts (dd_ref: uniform only)"
+    assert lines[x0_mixed, "1"][5] == "+1.0 ± 1.0 |"  # against the x0 row, the model it departs from
 
 
 def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_the_control(tmp_path):

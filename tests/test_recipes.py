@@ -321,6 +321,11 @@ def test_states_only_tdp_inv_trains_and_acts(maze_data, tmp_path):
     # trained on the levels at which the planner holds the states it acts on
     assert matched.training["inverse_retrained"]["input_levels"] == context2.final_levels[:3].tolist() == [0, 0, 2]
     assert new.training["inverse_retrained"]["input_levels"] == [0, 0, 0]
+    from inverse_fit import inverse_fit
+
+    fit1, fit2 = inverse_fit(ckpt, batches=2), inverse_fit(out, batches=2)
+    assert fit1["plan_levels"] == [0, 0] and fit1["loss_at_plan_levels"] == pytest.approx(fit1["loss_clean"])
+    assert fit2["plan_levels"] == [0, 0, 2] and fit2["loss_at_plan_levels"] != pytest.approx(fit2["loss_clean"])
     env = make_eval_env(new, num_envs=1, primer_from=context2, max_steps=3)
     assert env.rollout(3, context2, break_when_any_done=False)["action"].isfinite().all()
     env.close()

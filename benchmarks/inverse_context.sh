@@ -3,7 +3,8 @@
 # same model's own inverse dynamics and one retrained the same way at context 1 (the control for the
 # retraining), and one at context 2 trained on s_t+2 at the noise level TDP_Inv's plan holds it (level kappa), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
 # episodes, one thread per job. Each step is skipped when its output exists, so a killed chain resumes
-# at the unfinished step. Give the cells to run as arguments (default: all four below, in order).
+# at the unfinished step. Give the cells to run as arguments (default: all four below, in order);
+# INVERSE_DRAWS="2 3" adds draws 2 and 3 of context 2 and of its control (retraining seeds 1 and 2).
 #   nohup bash benchmarks/inverse_context.sh hopper_medium_replay > runs/inverse/chain.log 2>&1 &
 # Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2|context2_matched>/results.json (BENCHMARKS.md,
 # "TDP_Inv with an inverse dynamics that reads the state after next"). A row already in
@@ -45,4 +46,10 @@ for task in "${tasks[@]}"; do
   evaluate original "$source" 1  # on this machine kind the Table 1 cell's own episodes, to the bit
   retrain context2_matched 2 --noise-matched  # s_t+2 trained at the noise level the plan holds it
   evaluate context2_matched "$dir/context2_matched.pt" 2
+  for k in ${INVERSE_DRAWS:-}; do  # further draws of context 2 and its control: retraining seeds k - 1
+    retrain "context2_draw$k" 2 --seed $((k - 1))
+    evaluate "context2_draw$k" "$dir/context2_draw$k.pt" 2
+    retrain "context1_draw$k" 1 --seed $((k - 1))
+    evaluate "context1_draw$k" "$dir/context1_draw$k.pt" 1
+  done
 done

@@ -18,10 +18,21 @@ from torchrl_tdp.evaluation import paired_difference
 
 ROOT = Path(__file__).resolve().parents[1]
 
-VARIANTS = ("original", "context1", "context2", "context2_matched")
+DRAWS = (2, 3)  # further retrainings (seeds 1, 2) of the control and of context 2
+VARIANTS = ("original", "context1", "context2", "context2_matched",
+            *(f"context{c}_draw{k}" for k in DRAWS for c in (1, 2)))
 LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",
           "context2": "I(s_t, s_t+1, s_t+2), retrained",
-          "context2_matched": "I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level"}
+          "context2_matched": "I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level",
+          **{f"context1_draw{k}": f"I(s_t, s_t+1), retrained, draw {k}" for k in DRAWS},
+          **{f"context2_draw{k}": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}" for k in DRAWS}}
+
+
+def control_of(variant: str) -> str | None:
+    """The context-1 retraining a context-2 variant pairs with: the one of the same draw."""
+    if not variant.startswith("context2"):
+        return None
+    return "context1" + (variant[len("context2"):] if "_draw" in variant else "")
 
 
 def _fmt(pair: tuple[float, float] | None) -> str:
@@ -61,7 +72,8 @@ def table(cells: dict) -> str:
         rows, tdp = cell["rows"], cell["tdp_cell"]
         for variant, row in rows.items():
             own = paired_difference(row, rows["original"]) if "original" in rows and variant != "original" else None
-            c1 = paired_difference(row, rows["context1"]) if "context1" in rows and variant.startswith("context2") else None
+            control = control_of(variant)
+            c1 = paired_difference(row, rows[control]) if control in rows else None
             c2 = paired_difference(row, rows["context2"]) if "context2" in rows and variant == "context2_matched" else None
             lines.append(
                 f"| {name} | {LABELS[variant]} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | "
@@ -81,7 +93,7 @@ def plot(cells: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    series = [*VARIANTS, "tdp"]
+    series = [v for v in VARIANTS if any(v in c["rows"] for c in cells.values())] + ["tdp"]
     labels = {**LABELS, "tdp": "TDP's Table 1 cell"}
     fig, ax = plt.subplots(figsize=(1.6 + 1.7 * len(cells), 3.6))
     width = 0.8 / len(series)

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from retrain_inverse import acting_levels  # noqa: E402
+from retrain_inverse import acting_levels, mean_losses  # noqa: E402
 from utils import make_dataset, make_offline_data  # noqa: E402
 
 from torchrl_tdp.diffusion import DiffusionSchedule  # noqa: E402
@@ -46,13 +46,8 @@ def inverse_fit(checkpoint: str | Path, batches: int = 30, seed: int = 0) -> dic
     losses = {"loss_clean": InverseDynamicsLoss(inverse, dataset.obs_dim, dataset.action_dim),
               "loss_at_plan_levels": InverseDynamicsLoss(inverse, dataset.obs_dim, dataset.action_dim, input_levels=levels,
                                                          schedule=DiffusionSchedule(trained.model_config["num_steps"]))}
-    totals = dict.fromkeys(losses, 0.0)
-    with torch.no_grad():
-        for _ in range(batches):
-            batch = dataset.sample()
-            for name, loss in losses.items():
-                totals[name] += float(loss(batch)["loss_inverse_dynamics"]) / batches
-    return {"checkpoint": str(checkpoint), "context": context, "plan_levels": levels, **totals}
+    return {"checkpoint": str(checkpoint), "context": context, "plan_levels": levels,
+            **mean_losses(losses, dataset, batches)}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

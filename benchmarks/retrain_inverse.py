@@ -102,17 +102,21 @@ def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps
     return path
 
 
-def _fit(old: torch.nn.Module, new: torch.nn.Module, dataset) -> dict[str, float]:
-    """The loss of the checkpoint's inverse dynamics and of the new one (EMA) on the same fresh batches."""
-    losses = {name: InverseDynamicsLoss(module, dataset.obs_dim, dataset.action_dim)
-              for name, module in (("loss_checkpoint", old), ("loss_new", new))}
+def mean_losses(losses: dict[str, InverseDynamicsLoss], dataset, batches: int) -> dict[str, float]:
+    """Each inverse-dynamics loss averaged over the same ``batches`` fresh batches of ``dataset``."""
     totals = dict.fromkeys(losses, 0.0)
     with torch.no_grad():
-        for _ in range(FIT_BATCHES):
+        for _ in range(batches):
             batch = dataset.sample()
             for name, loss in losses.items():
-                totals[name] += float(loss(batch)["loss_inverse_dynamics"]) / FIT_BATCHES
+                totals[name] += float(loss(batch)["loss_inverse_dynamics"]) / batches
     return totals
+
+
+def _fit(old: torch.nn.Module, new: torch.nn.Module, dataset) -> dict[str, float]:
+    """The loss of the checkpoint's inverse dynamics and of the new one (EMA) on the same fresh batches."""
+    return mean_losses({name: InverseDynamicsLoss(module, dataset.obs_dim, dataset.action_dim)
+                        for name, module in (("loss_checkpoint", old), ("loss_new", new))}, dataset, FIT_BATCHES)
 
 
 def main(argv: list[str] | None = None) -> Path:

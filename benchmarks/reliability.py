@@ -207,6 +207,12 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("observation 1e30 (non-finite actions)", lambda: tdp()(TensorDict({"observation": torch.full((1, OBS), 1e30)}, [1])),
          ("non-finite",)),
         ("inverse dynamics loss on an empty batch", lambda: _inverse_loss()(_batch()[:0]), ("empty",)),
+        ("inverse dynamics loss, input levels of the wrong length", lambda: InverseDynamicsLoss(
+            InverseDynamics(OBS, ACT, hidden_dim=8, context=2), OBS, ACT, input_levels=(0, 2), schedule=DiffusionSchedule(K)),
+         ("input_levels",)),
+        ("inverse dynamics loss, input level above the schedule", lambda: InverseDynamicsLoss(
+            InverseDynamics(OBS, ACT, hidden_dim=8), OBS, ACT, input_levels=(0, K + 1), schedule=DiffusionSchedule(K)),
+         ("input_levels",)),
         ("inverse dynamics reading 2 later states, plans of 2", lambda: TemporalDiffusionPlanner(
             TemporalUnet(OBS, 2, dim=8, dim_mults=(1, 2)), ValueNetwork(OBS, 2, dim=8, dim_mults=(1, 2), hidden_dim=8),
             DiffusionSchedule(2), *_norms(), horizon=2, num_candidates=4, top_m=2, kappa=2,

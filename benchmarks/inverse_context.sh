@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # TDP_Inv with an inverse dynamics that also reads the state after next (issue 51, item 2), against the
 # same model's own inverse dynamics and one retrained the same way at context 1 (the control for the
-# retraining), and one at context 2 trained on s_t+2 at the noise level TDP_Inv's plan holds it (level kappa), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
+# retraining), and one at context 2 trained on s_t+2 at the noise level TDP_Inv's plan holds it (level
+# kappa), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
 # episodes, one thread per job. Each step is skipped when its output exists, so a killed chain resumes
 # at the unfinished step. Give the cells to run as arguments (default: all four below, in order);
 # INVERSE_DRAWS="2 3" adds draws 2 and 3 of context 2 and of its control (retraining seeds 1 and 2).

@@ -15,31 +15,19 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "sota-implementations" / "tdp"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from retrain_inverse import acting_levels, mean_losses  # noqa: E402
-from utils import make_dataset, make_offline_data  # noqa: E402
+from retrain_inverse import acting_levels, load_states_only, mean_losses  # noqa: E402
 
 from torchrl_tdp.diffusion import DiffusionSchedule  # noqa: E402
-from torchrl_tdp.loading import load_trained  # noqa: E402
 from torchrl_tdp.objectives import InverseDynamicsLoss  # noqa: E402
 
 
 def inverse_fit(checkpoint: str | Path, batches: int = 30, seed: int = 0) -> dict:
     """``{"context", "plan_levels", "loss_clean", "loss_at_plan_levels"}`` of ``checkpoint``'s inverse dynamics."""
-    trained, models, obs_norm, act_norm = load_trained(checkpoint)
-    if "inverse_dynamics" not in models:
-        raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics")
-    cfg = OmegaConf.create(trained.config)
-    data = make_offline_data(cfg, generate_missing=True)
-    if data.fingerprint() != trained.trained_on.dataset_fingerprint:
-        raise ValueError(f"the dataset {data.dataset_id} here is not the one checkpoint {checkpoint} was trained on")
-    torch.manual_seed(seed)
-    dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm))
+    trained, models, _, dataset = load_states_only(checkpoint, seed)
     inverse = models["inverse_dynamics"]
     context = getattr(inverse, "context", 1)
     levels = acting_levels(trained.model_config, context)

@@ -46,22 +46,29 @@ def acting_levels(model_cfg: dict, context: int) -> list[int]:
     return plan_levels(horizon, kappa, num_steps, 2)[: context + 1].tolist()
 
 
-def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps: int | None = None,
-                    seed: int = 0, noise_matched: bool = False) -> Path:
-    """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``
-    (on inputs at TDP_Inv's acting levels with ``noise_matched``)."""
-    trained, trained_models, obs_norm, act_norm = load_trained(checkpoint)
-    model_cfg = trained.model_config
-    if not model_cfg["states_only"]:
-        raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics to retrain")
+def load_states_only(checkpoint: str | Path, seed: int = 0):
+    """A states-only ``checkpoint`` (its :class:`Checkpoint`, its models, its config) and its own dataset's segments
+    (the dataset made first when it is the task's own and missing; refused unless its fingerprint is the
+    checkpoint's), sampled from ``seed``."""
+    trained, models, obs_norm, act_norm = load_trained(checkpoint)
+    if not trained.model_config["states_only"]:
+        raise ValueError(f"checkpoint {checkpoint} plans states and actions: it has no inverse dynamics")
     cfg = OmegaConf.create(trained.config)
-    data = make_offline_data(cfg, generate_missing=True)  # the task's own dataset is made here when missing
+    data = make_offline_data(cfg, generate_missing=True)
     fingerprint = data.fingerprint()
     if fingerprint != trained.trained_on.dataset_fingerprint:
         raise ValueError(f"the dataset {data.dataset_id} here (fingerprint {fingerprint}) is not the one checkpoint "
                          f"{checkpoint} was trained on ({trained.trained_on.dataset_fingerprint})")
     torch.manual_seed(seed)
-    dataset = make_dataset(cfg, data, normalizers=(obs_norm, act_norm))
+    return trained, models, cfg, make_dataset(cfg, data, normalizers=(obs_norm, act_norm))
+
+
+def retrain_inverse(checkpoint: str | Path, context: int, out: str | Path, steps: int | None = None,
+                    seed: int = 0, noise_matched: bool = False) -> Path:
+    """Write ``checkpoint`` with a new ``InverseDynamics(context=context)`` trained ``steps`` steps to ``out``
+    (on inputs at TDP_Inv's acting levels with ``noise_matched``)."""
+    trained, trained_models, cfg, dataset = load_states_only(checkpoint, seed)
+    model_cfg = trained.model_config
     inverse = InverseDynamics(dataset.obs_dim, dataset.action_dim, hidden_dim=model_cfg["inverse_hidden"], context=context)
     models = torch.nn.ModuleDict({"inverse_dynamics": inverse})
     input_levels = acting_levels(model_cfg, context) if noise_matched else [0] * (context + 1)

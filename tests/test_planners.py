@@ -169,6 +169,26 @@ def test_a_warm_replan_refines_the_carried_plan_renoised_instead_of_planning_fro
         make_tdp(replan_depth=K)
 
 
+def test_a_strided_replan_plans_from_noise_in_k_over_stride_calls_through_the_triangular_layouts():
+    stride = 3
+    always = make_tdp(threshold=float("-inf"), replan_stride=stride)
+    assert always.replan_calls == -(-K // stride) == 3
+    steps = _decide(always, 3)
+    assert [c for _, c, _ in steps] == [K] + [1 + 3] * 2  # the episode's first plan keeps K calls
+    assert [s[1] for s in steps[1][2]] == [H - 1 + 1] + [H] * 3  # the refinement, then full-length plans from noise
+    starts = [lv[0].tolist() for lv in always.denoiser.levels[-3:]]
+    assert starts == [[K] * H, [6, 7, 8, 8, 8, 8, 8, 8], [3, 4, 5, 6, 7, 8, 8, 8]]  # start level K, K - 2, K - 5
+    assert always.replan_stages[0].steps[-1][1].tolist() == always.final_levels.tolist()  # ends as a finished plan
+    family = LevelSampler(H, K, 1, layout="temporal")
+    assert all(family.contains(lv[0]) for lv in always.denoiser.levels)
+    with pytest.raises(ValueError, match="replan_stride must be >= 1"):
+        make_tdp(replan_stride=0)
+    with pytest.raises(ValueError, match="set one of them"):
+        make_tdp(replan_stride=2, replan_depth=2)
+    with pytest.raises(ValueError, match="mode='full' only"):
+        make_tdp(replan_stride=2, triangular="growing")
+
+
 def test_replanning_thresholds_and_interval():
     always = _decide(make_tdp(threshold=float("-inf")), 5)
     assert all(r for r, _, _ in always)

@@ -747,6 +747,27 @@ def test_the_dd_ref_departures_table_pairs_each_variant_with_dd_refs_cell_at_its
     assert lines[x0_mixed, "1"][5] == "+1.0 ± 1.0 |"  # against the x0 row, the model it departs from
 
 
+def test_the_cheaper_replans_table_pairs_each_variant_with_the_papers_replan(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from cheaper_replans_table import collect, table
+
+    def row(returns):
+        return {"returns": returns, "ref_scores": [0.0, 100.0], "score_mean": sum(returns) / len(returns), "score_se": 0.0,
+                "denoise_steps_per_decision": 1.5, "replan_interval": 30.0}
+
+    for variant, returns in (("stride2", [40.0, 50.0, 60.0]), ("paper", [50.0, 50.0, 50.0])):
+        folder = tmp_path / "runs" / variant
+        folder.mkdir(parents=True)
+        (folder / "results.json").write_text(json.dumps({"results": {"tdp": row(returns)}}))
+    kept = tmp_path / "kept.json"  # measured earlier, its run folder gone
+    kept.write_text(json.dumps({"warm9": row([51.0, 52.0, 53.0]), "stride2": row([0.0, 0.0, 0.0])}))
+    rows = collect(tmp_path / "runs", kept=kept)
+    assert list(rows) == ["paper", "stride2", "warm9"]  # the chain's order; a run folder replaces a kept row
+    lines = [line.split(" | ") for line in table(rows).splitlines()[2:]]
+    assert [line[3] for line in lines] == ["-", "+0.0 ± 5.8", "+2.0 ± 0.6"]  # -10, 0, +10; +1, +2, +3
+    assert [line[1] for line in lines] == ["20", "10", "10"]  # the calls of a replan
+
+
 def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_the_control(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from inverse_context_table import collect, table

@@ -5,6 +5,7 @@ num_candidates: ${profile.num_candidates}
 top_m: ${profile.top_m}
 refine_depth: 0      # >0 (not in the paper): re-noise the carried plan this many levels before refining
 replan_depth: null   # null: the paper's replan (triangular, K calls) | d: re-noise the carried plan d levels and refine (kappa + d)
+replan_stride: 1     # 1: the paper's replan | s: a triangular replan from noise, s levels a call (ceil(K / s) calls)
 replan: value        # value | state | interval | never
 ranking: final       # final: J of the finished plans (one value call) | guide: the last guidance step's J
 threshold: ${task.replan_threshold}

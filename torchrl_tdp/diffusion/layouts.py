@@ -187,7 +187,7 @@ TRIANGULAR_MODES = ("full", "growing")
 
 
 def triangular_schedule(
-    horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1, mode: str = "full"
+    horizon: int, kappa: int, num_steps: int, positions_per_level: int = 1, mode: str = "full", stride: int = 1
 ) -> list[Stage]:
     """Triangular initial planning in ``K`` network calls, ending at :func:`plan_levels`.
 
@@ -197,18 +197,30 @@ def triangular_schedule(
     length: positions not yet "appended" are held at pure noise (level ``K``), so every input is a
     full-length temporal layout ``min(k + (i // ppl) * kappa, K)``.
 
+    ``stride > 1`` (not in the paper; full mode only) lowers the start level ``k`` by ``stride``
+    per call, ``ceil(K / stride)`` calls through the same family of layouts (each a DDPM posterior
+    step over ``stride`` levels, as a respaced sampler takes).
+
     Examples:
         >>> from torchrl_tdp.diffusion import triangular_schedule
         >>> (stage,) = triangular_schedule(horizon=4, kappa=1, num_steps=4)   # K = 4 calls
         >>> [a.tolist() for a, _ in stage.steps] + [stage.steps[-1][1].tolist()]
         [[4, 4, 4, 4], [3, 4, 4, 4], [2, 3, 4, 4], [1, 2, 3, 4], [0, 1, 2, 3]]
+        >>> (stage,) = triangular_schedule(horizon=4, kappa=1, num_steps=4, stride=2)   # 2 calls
+        >>> [a.tolist() for a, _ in stage.steps] + [stage.steps[-1][1].tolist()]
+        [[4, 4, 4, 4], [2, 3, 4, 4], [0, 1, 2, 3]]
     """
     check_temporal_layout(horizon, kappa, num_steps, positions_per_level)
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
     final = plan_levels(horizon, kappa, num_steps, positions_per_level)
     if mode == "full":
-        return [Stage(horizon, denoising_path(uniform_levels(num_steps, horizon), final))]
+        return [Stage(horizon, denoising_path(uniform_levels(num_steps, horizon), final, stride))]
     if mode != "growing":
         raise ValueError(f"unknown triangular mode {mode!r}: expected one of {TRIANGULAR_MODES}")
+    if stride != 1:
+        raise ValueError(f"a strided triangular plan (stride={stride}) is defined for mode='full' only: its growing "
+                         "stages walk kappa levels each")
     n_stages = groups(horizon, positions_per_level)
     stages = []
     levels = torch.zeros(0, dtype=torch.long)

@@ -45,7 +45,9 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     ``replan_depth`` (not in the paper; ``None`` is the paper's replanning) makes a replan after
     episode start a refinement of the carried plan re-noised that many levels instead of a
     triangular plan from noise: ``kappa + replan_depth`` calls instead of ``K``, so an env that
-    replans holds a batch back less.
+    replans holds a batch back less. ``replan_stride`` (not in the paper; 1 is the paper's) makes
+    it a triangular plan from noise whose start level falls ``replan_stride`` levels a call
+    (``ceil(K / replan_stride)`` calls, the same layouts); the episode's first plan keeps ``K``.
 
     ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
     only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
@@ -94,6 +96,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         positions_per_level: int | None = None,
         refine_depth: int = 0,
         replan_depth: int | None = None,
+        replan_stride: int = 1,
         ranking: str = "final",
         **kwargs,
     ):
@@ -133,8 +136,19 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         self.refinement = refinement_schedule(*args, depth=refine_depth)
         if replan_depth is not None and replan_depth < 1:
             raise ValueError(f"replan_depth must be >= 1 (or None: replan from noise), got {replan_depth}")
+        if replan_stride < 1:
+            raise ValueError(f"replan_stride must be >= 1 (1: the paper's K calls), got {replan_stride}")
+        if replan_depth is not None and replan_stride != 1:
+            raise ValueError("replan_depth (a warm replan) and replan_stride (a strided one from noise) are two "
+                             "kinds of replan: set one of them")
         self.replan_depth = replan_depth
-        self.warm_replan = None if replan_depth is None else refinement_schedule(*args, depth=replan_depth)
+        self.replan_stride = replan_stride
+        if replan_depth is not None:
+            self.replan_stages = [refinement_schedule(*args, depth=replan_depth)]
+        elif replan_stride != 1:
+            self.replan_stages = triangular_schedule(*args, mode=triangular, stride=replan_stride)
+        else:
+            self.replan_stages = None  # the paper's: a triangular plan like the episode's first
         self.register_buffer("final_levels", plan_levels(*args), persistent=False)
         self._state_level = max(int(self.final_levels[1]), 1) if self.horizon > 1 else 1
 
@@ -145,7 +159,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         return [PreviousReward(out_key=self.reward_key)] if self.replan == "value" else []
 
     def _stages(self):
-        return [self.triangular, [self.refinement]] + ([[self.warm_replan]] if self.warm_replan is not None else [])
+        return [self.triangular, [self.refinement]] + ([self.replan_stages] if self.replan_stages is not None else [])
 
     def _ranks_by_final_value(self) -> bool:
         return self.ranking == "final"
@@ -159,6 +173,13 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     def refinement_calls(self) -> int:
         """Denoiser calls of a refinement: ``kappa + refine_depth``."""
         return len(self.refinement.steps)
+
+    @property
+    def replan_calls(self) -> int:
+        """Denoiser calls of a replan after the episode's first plan: ``K``, ``kappa + replan_depth``
+        or ``ceil(K / replan_stride)``."""
+        stages = self.triangular if self.replan_stages is None else self.replan_stages
+        return sum(len(stage.steps) for stage in stages)
 
     def _state_criterion(self, obs: torch.Tensor, best_plan: torch.Tensor) -> torch.Tensor:
         """``-log p(s_plan | s_obs)`` of the planned next state (position 1 of the executed plan)."""
@@ -174,9 +195,10 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         values = guided if self.ranking == "guide" else self._values(x, self.final_levels)
         return self._select(x, values, obs.shape[0])
 
-    def _triangular(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _triangular(self, obs: torch.Tensor, stages: list[Stage] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """A fresh plan from noise by ``stages`` (default: the triangular schedule)."""
         x = obs.new_zeros(obs.shape[0] * self.num_candidates, 0, self.transition_dim)
-        return self._denoise_and_select(x, self.triangular, obs)
+        return self._denoise_and_select(x, self.triangular if stages is None else stages, obs)
 
     def _refine(
         self, obs: torch.Tensor, plans: torch.Tensor, stage: Stage | None = None
@@ -217,16 +239,19 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                     raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
                 replanned[idx] = criterion[idx] > self.threshold
-        fresh = replanned if self.warm_replan is None else replanned & is_init
+        fresh = replanned if self.replan_stages is None else replanned & is_init
         idx = fresh.nonzero().squeeze(-1)
         if idx.numel():
             plans[idx], values[idx] = self._triangular(obs[idx])
             calls[idx] += self.triangular_calls
-        if self.warm_replan is not None:  # one host sync more: the envs that replan warm
+        if self.replan_stages is not None:  # one host sync more: the envs that replan by their own schedule
             idx = (replanned & ~is_init).nonzero().squeeze(-1)
             if idx.numel():
-                plans[idx], values[idx] = self._refine(obs[idx], carried[idx], self.warm_replan)
-                calls[idx] += len(self.warm_replan.steps)
+                if self.replan_depth is not None:
+                    plans[idx], values[idx] = self._refine(obs[idx], carried[idx], self.replan_stages[0])
+                else:
+                    plans[idx], values[idx] = self._triangular(obs[idx], self.replan_stages)
+                calls[idx] += self.replan_calls
         action = self._act(plans[:, 0])
         steps_since = torch.where(replanned, 0, steps_since + 1)
         new_state = {

@@ -2,8 +2,8 @@
 # choosing plans by value has something to choose; 10 evaluation episodes in one batch of 10 envs
 # (paired over shared seeds); Diffuser timed on its first 10 steps in the same batch (it replans
 # at every step, 15x slower: whole episodes would take most of the budget), not scored.
-# Training at one thread: a batch-32 step takes 191 ms at 1 thread and 281 ms at 2 on the 2-core
-# machine (benchmarks/train_step.py --batch-sizes, BENCHMARKS.md "The main job's time").
+# Training at one thread: a batch-32 step took 191 ms at 1 thread and 281 ms at 2 on a slow 2-core
+# machine of this project's kind (benchmarks/train_step.py --batch-sizes, BENCHMARKS.md "Main job").
 defaults:
   - config
   - override task: pointmaze_umaze_dwell

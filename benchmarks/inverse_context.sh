@@ -5,7 +5,9 @@
 # kappa), on Table 1's TDP_Inv cells: each cell's zoo model, seed, calibrated threshold and 15 paired
 # episodes, one thread per job. Each step is skipped when its output exists, so a killed chain resumes
 # at the unfinished step. Give the cells to run as arguments (default: all four below, in order);
-# INVERSE_DRAWS="2 3" adds draws 2 and 3 of context 2 and of its control (retraining seeds 1 and 2).
+# INVERSE_DRAWS="2 3" adds draws 2 and 3 of context 2 and of its control (retraining seeds 1 and 2);
+# INVERSE_DENOISED="2" evaluates context 2 of draw 2 acting on the denoiser's clean estimate of the finished plan
+# (planners.tdp.inverse_input=denoised).
 #   nohup bash benchmarks/inverse_context.sh hopper_medium_replay > runs/inverse/chain.log 2>&1 &
 # Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2|context2_matched>/results.json (BENCHMARKS.md,
 # "TDP_Inv with an inverse dynamics that reads the state after next"). A row already in
@@ -21,12 +23,12 @@ measured() {  # variant: its evaluation is under runs/ or in the committed table
     sys.argv[2], {}).get('rows', {}); sys.exit(sys.argv[3] not in rows)" benchmarks/results/tdp_inv_inverse_context.json \
     "$task-s$seed" "$1" 2>/dev/null
 }
-evaluate() {  # variant checkpoint context
+evaluate() {  # variant checkpoint context [overrides]
   measured "$1" && return
   .venv/bin/python sota-implementations/tdp/evaluate.py task="$task" profile=cpu_inv profile.inverse_context="$3" \
     evaluate.checkpoint="$2" run_dir="$dir/run" seed="$seed" 'evaluate.planners=[tdp]' evaluate.episodes=15 \
     evaluate.num_envs=5 'evaluate.planner_episodes={}' evaluate.out_dir="$dir/eval_$1" train.threads=1 \
-    planners.tdp.threshold="${THRESHOLD[$task]}" logger.backend=none
+    planners.tdp.threshold="${THRESHOLD[$task]}" logger.backend=none "${@:4}"
   .venv/bin/python benchmarks/inverse_context_table.py > /dev/null  # the finished row lands in the committed table
 }
 retrain() {  # variant context [flags] (not needed once its evaluation is done)
@@ -52,5 +54,9 @@ for task in "${tasks[@]}"; do
     evaluate "context2_draw$k" "$dir/context2_draw$k.pt" 2
     retrain "context1_draw$k" 1 --seed $((k - 1))
     evaluate "context1_draw$k" "$dir/context1_draw$k.pt" 1
+  done
+  for k in ${INVERSE_DENOISED:-}; do  # context 2 of draw k acting on the denoiser's clean estimate of the plan
+    retrain "context2_draw$k" 2 --seed $((k - 1))
+    evaluate "context2_draw${k}_denoised" "$dir/context2_draw$k.pt" 2 planners.tdp.inverse_input=denoised
   done
 done

@@ -1,6 +1,7 @@
 """The table of ``benchmarks/inverse_context.sh``: TDP_Inv with its own inverse dynamics, one retrained at
 context 1 and two at context 2 (reading the state after next: trained on it clean, or at the noise level the
-plan holds it), per Table 1 cell, with paired differences.
+plan holds it; acting on the plan, or on the denoiser's clean estimate of it), per Table 1 cell, with paired
+differences.
 
     python benchmarks/inverse_context_table.py    # markdown table; writes benchmarks/results/tdp_inv_inverse_context.{json,png}
 
@@ -20,19 +21,33 @@ ROOT = Path(__file__).resolve().parents[1]
 
 DRAWS = (2, 3)  # further retrainings (seeds 1, 2) of the control and of context 2
 VARIANTS = ("original", "context1", "context2", "context2_matched",
-            *(f"context{c}_draw{k}" for k in DRAWS for c in (1, 2)))
+            *(f"context{c}_draw{k}" for k in DRAWS for c in (1, 2)),
+            *(f"context2_draw{k}_denoised" for k in DRAWS))
 LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",
           "context2": "I(s_t, s_t+1, s_t+2), retrained",
           "context2_matched": "I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level",
           **{f"context1_draw{k}": f"I(s_t, s_t+1), retrained, draw {k}" for k in DRAWS},
-          **{f"context2_draw{k}": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}" for k in DRAWS}}
+          **{f"context2_draw{k}": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}" for k in DRAWS},
+          **{f"context2_draw{k}_denoised": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}, on the denoised plan"
+             for k in DRAWS}}
+
+
+def _draw(variant: str) -> str:
+    """``"_draw<k>"`` of a variant of a further draw, ``""`` of the first."""
+    return next((f"_draw{k}" for k in DRAWS if f"_draw{k}" in variant), "")
 
 
 def control_of(variant: str) -> str | None:
     """The context-1 retraining a context-2 variant pairs with: the one of the same draw."""
-    if not variant.startswith("context2"):
-        return None
-    return "context1" + (variant[len("context2"):] if "_draw" in variant else "")
+    return "context1" + _draw(variant) if variant.startswith("context2") else None
+
+
+def clean_trained_of(variant: str) -> str | None:
+    """The context-2 model trained on clean s_t+2 and acting on the plan that a variant of it pairs with: the
+    same training acting on the denoised plan, or the plan-level training of the first draw."""
+    if variant == "context2_matched" or variant.endswith("_denoised"):
+        return "context2" + _draw(variant)
+    return None
 
 
 def _fmt(pair: tuple[float, float] | None) -> str:
@@ -66,7 +81,7 @@ def collect(runs: Path = ROOT / "runs" / "inverse", kept: Path = RESULTS) -> dic
 
 def table(cells: dict) -> str:
     lines = ["| cell | inverse dynamics | score ± se | calls / decision | replan interval | paired vs its own "
-             "| paired vs retrained context 1 | paired vs context 2 on clean s_t+2 | paired vs TDP's cell |",
+             "| paired vs retrained context 1 | paired vs context 2 trained on clean s_t+2, on the plan | paired vs TDP's cell |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, cell in cells.items():
         rows, tdp = cell["rows"], cell["tdp_cell"]
@@ -74,7 +89,8 @@ def table(cells: dict) -> str:
             own = paired_difference(row, rows["original"]) if "original" in rows and variant != "original" else None
             control = control_of(variant)
             c1 = paired_difference(row, rows[control]) if control in rows else None
-            c2 = paired_difference(row, rows["context2"]) if "context2" in rows and variant == "context2_matched" else None
+            twin = clean_trained_of(variant)
+            c2 = paired_difference(row, rows[twin]) if twin in rows else None
             lines.append(
                 f"| {name} | {LABELS[variant]} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | "
                 f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.0f} | {_fmt(own)} | {_fmt(c1)} | "
@@ -104,8 +120,8 @@ def plot(cells: dict, path: Path) -> Path:
                capsize=2, label=labels[variant], color=f"C{i}")
     ax.set_xticks(range(len(cells)), [name.replace("_", " ") for name in cells], fontsize=8)
     ax.set_ylabel("normalized score (15 episodes)")
-    ax.set_title("TDP_Inv: its own inverse dynamics, retrained at context 1 and 2 (s_t+2 clean or at its plan level)",
-                 fontsize=9)
+    ax.set_title("TDP_Inv: its own inverse dynamics, retrained at context 1 and 2 (s_t+2 clean or at its plan level;\n"
+                 "on the plan or on its denoised estimate)", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     ax.set_ylim(0, 1.4 * ax.get_ylim()[1])  # room for the legend above the bars
     ax.legend(fontsize=7, loc="upper left", ncol=2)

@@ -268,6 +268,25 @@ def test_tdp_inv_with_the_state_after_next_acts_on_the_plan_first_three_states()
                  replan="never")
 
 
+def test_tdp_inv_on_the_denoised_plan_feeds_the_inverse_dynamics_the_denoisers_clean_estimate():
+    inv = InverseDynamics(OBS, ACT, hidden_dim=8, context=2)
+    planner = make_tdp(inverse_dynamics=inv, kappa=2, replan="never", inverse_input="denoised", prediction="x0")
+    td = planner(TensorDict({"observation": torch.randn(2, OBS), "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2]))
+    plan = td["next", "planner", "plans"][:, 0]
+    assert planner.denoiser.levels[-1][0].tolist() == planner.final_levels.tolist()  # one call on the finished plan
+    assert td["planner", "denoise_steps"].view(-1).tolist() == [K + 1] * 2
+    with torch.no_grad():
+        clean = planner.denoiser.net(plan, planner.final_levels.expand(2, H))  # x0 prediction: the clean estimate
+        expected = inv(plan[:, 0], plan[:, 1], clean[:, 2]).clamp(-1, 1)  # s_t, s_t+1 at level 0 as planned
+    torch.testing.assert_close(td["action"], expected)
+    with pytest.raises(ValueError, match="context 1 reads only s_t and s_t"):
+        make_tdp(inverse_dynamics=InverseDynamics(OBS, ACT, hidden_dim=8), kappa=2, inverse_input="denoised")
+    with pytest.raises(ValueError, match="there is no inverse dynamics"):
+        make_tdp(inverse_input="denoised")
+    with pytest.raises(ValueError, match="unknown inverse_input"):
+        make_tdp(inverse_input="clean")
+
+
 GRID = [(8, 8, 1, 1), (4, 8, 2, 1), (8, 16, 2, 1), (8, 8, 2, 2), (8, 4, 1, 2), (4, 12, 6, 2), (12, 18, 3, 2)]
 
 

@@ -8,6 +8,7 @@ replan_depth: null   # null: the paper's replan (triangular, K calls) | d: re-no
 replan_stride: 1     # 1: the paper's replan | s: a triangular replan from noise, s levels a call (ceil(K / s) calls)
 replan: value        # value | state | interval | never
 ranking: final       # final: J of the finished plans (one value call) | guide: the last guidance step's J
+inverse_input: plan  # TDP_Inv, context >= 2: plan (its states as they are) | denoised (the denoiser's clean estimate, +1 call)
 threshold: ${task.replan_threshold}
 interval: 10
 gamma: ${dataset.discount}

@@ -13,6 +13,7 @@ from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
 REPLAN_CRITERIA = ("value", "state", "interval", "never")
 RANKINGS = ("final", "guide")
+INVERSE_INPUTS = ("plan", "denoised")
 
 
 class TemporalDiffusionPlanner(DiffusionPlannerBase):
@@ -48,6 +49,11 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     replans holds a batch back less. ``replan_stride`` (not in the paper; 1 is the paper's) makes
     it a triangular plan from noise whose start level falls ``replan_stride`` levels a call
     (``ceil(K / replan_stride)`` calls, the same layouts); the episode's first plan keeps ``K``.
+
+    ``inverse_input`` (TDP_Inv with an inverse dynamics of ``context >= 2``; not in the paper):
+    ``"plan"`` (the default) feeds it the finished plan's states as they are, the ones after
+    ``s_{t+1}`` still at their noise levels; ``"denoised"`` replaces those with the denoiser's
+    clean estimate of the finished plan, one more network call a decision.
 
     ``top_m`` is the candidate selection (``top_m = num_candidates`` keeps all, ``1`` the best
     only). Writes ``("planner", "replanned" | "denoise_steps" | "value")`` each step, and
@@ -98,6 +104,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         replan_depth: int | None = None,
         replan_stride: int = 1,
         ranking: str = "final",
+        inverse_input: str = "plan",
         **kwargs,
     ):
         if replan not in REPLAN_CRITERIA:
@@ -108,6 +115,13 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         self.reward_key = reward_key
         self.ranking = ranking
         super().__init__(*args, top_m=top_m, **kwargs)
+        if inverse_input not in INVERSE_INPUTS:
+            raise ValueError(f"unknown inverse_input {inverse_input!r}: expected one of {INVERSE_INPUTS}")
+        if inverse_input == "denoised" and self.inverse_context < 2:
+            raise ValueError("inverse_input='denoised' replaces the noisy plan states the inverse dynamics reads, and "
+                             f"{'there is no inverse dynamics' if not self.states_only else 'one of context 1 reads only s_t and s_t+1, both clean'}"
+                             ": use inverse_input='plan'")
+        self.inverse_input = inverse_input
         if ranking == "guide" and self.guide is None:
             raise ValueError("ranking='guide' ranks by the guidance step's values: it needs a guide (or use "
                              "ranking='final')")
@@ -189,6 +203,17 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         sq = ((planned - abar.sqrt() * obs) ** 2).sum(-1)
         return 0.5 * sq / var + 0.5 * self.obs_dim * math.log(2 * math.pi * float(var))
 
+    def _act(self, plan: torch.Tensor) -> torch.Tensor:
+        if self.inverse_input == "denoised":
+            levels = self.final_levels.expand(plan.shape[:-1])
+            with torch.no_grad():
+                out = self.denoiser(plan, levels)
+            clean = out if self.prediction == "x0" else self.schedule.predict_x0(plan, levels, out, validate=False)
+            if self.clip_denoised is not None:
+                clean = clean.clamp(-self.clip_denoised, self.clip_denoised)
+            plan = torch.where((self.final_levels > 0).view(1, -1, 1), clean, plan)
+        return super()._act(plan)
+
     def _denoise_and_select(self, x: torch.Tensor, stages, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Top-``m`` plans ``[N, m, H, D]`` and the ``J`` they are ranked by ``[N, m]``, best first."""
         x, guided = self._run_stages(x, stages, obs)
@@ -253,6 +278,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                     plans[idx], values[idx] = self._triangular(obs[idx], self.replan_stages)
                 calls[idx] += self.replan_calls
         action = self._act(plans[:, 0])
+        calls += self.inverse_input == "denoised"
         steps_since = torch.where(replanned, 0, steps_since + 1)
         new_state = {
             "plans": plans,

@@ -5,7 +5,9 @@
 # triangular replan from noise (`planners.tdp.replan_stride` 2 and 4: 10 and 5 calls); a warm replan, the carried
 # plan re-noised (`planners.tdp.replan_depth` 9 and 4: 10 and 5 calls); and ranking by the last guidance step's J
 # (`planners.tdp.ranking=guide`, no value call, at its own calibrated threshold 3.657: 5 episodes of seed 100000
-# at threshold inf, q95, as the harness calibrates). One after another; a killed chain
+# at threshold inf, q95, as the harness calibrates); and the paper's replan spread over the next decisions
+# (`planners.tdp.spread_calls=5`: 5 calls a decision, the env acting from its refined plan meanwhile). One after
+# another; a killed chain
 # resumes each evaluation at its first unfinished round; a row already in
 # benchmarks/results/cheaper_replans_hopper_medium.json is not run again.
 #   nohup bash benchmarks/cheaper_replans.sh > runs/replans/chain.log 2>&1 &
@@ -24,7 +26,8 @@ for spec in "paper $T=3.4069595336914062" "stride2 $T=3.4069595336914062 planner
             "stride4 $T=3.4069595336914062 planners.tdp.replan_stride=4" \
             "warm9 $T=3.4069595336914062 planners.tdp.replan_depth=9" \
             "warm4 $T=3.4069595336914062 planners.tdp.replan_depth=4" \
-            "guide $T=3.6567928791046143 planners.tdp.ranking=guide"; do
+            "guide $T=3.6567928791046143 planners.tdp.ranking=guide" \
+            "spread5 $T=3.4069595336914062 planners.tdp.spread_calls=5"; do
   set -- $spec
   variant=$1; shift
   if measured; then continue; fi

@@ -108,6 +108,8 @@ def main(argv=None) -> dict:
                         help="TDP's replan_depth in the rollouts (default: the paper's replan from noise)")
     parser.add_argument("--replan-stride", type=int, default=1,
                         help="TDP's replan_stride in the rollouts (default 1: the paper's K calls)")
+    parser.add_argument("--spread-calls", type=int, default=None,
+                        help="TDP's spread_calls in the rollouts (default: the paper's replan at once)")
     parser.add_argument("--ranking", choices=("final", "guide"), default="final", help="TDP's candidate ranking")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
@@ -184,7 +186,7 @@ def measure(args: argparse.Namespace, n: int) -> dict:
     for name, options in PLANNERS.items():
         extra = {"top_m": top_m, "threshold": threshold, "gamma": cfg["dataset"]["discount"],
                  "replan_depth": args.replan_depth, "replan_stride": args.replan_stride,
-                 "ranking": args.ranking} if name == "tdp" else {}
+                 "spread_calls": args.spread_calls, "ranking": args.ranking} if name == "tdp" else {}
         if name == "diffuser_interval":  # 8, or the whole plan of a shorter one
             extra = {"replan_interval": min(options["replan_interval"], covered)}
         planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
@@ -270,7 +272,7 @@ def measure(args: argparse.Namespace, n: int) -> dict:
            "kappa": tdp.kappa, "states_only": tdp.states_only,
            "candidates": m, "envs": n, "threads": args.threads, "device": str(device), "repeats": args.repeats,
            "threshold": threshold, "replan_depth": args.replan_depth, "replan_stride": args.replan_stride,
-           "ranking": args.ranking,
+           "spread_calls": args.spread_calls, "ranking": args.ranking,
            "latency_s": results, "summary": summary}
     return out
 

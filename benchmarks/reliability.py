@@ -139,6 +139,7 @@ def cases(tmp: Path) -> list[tuple[str, Callable[[], object], tuple[str, ...] | 
         ("TDP replan_depth past K", lambda: tdp(replan_depth=K), ("depth",)),
         ("TDP replan_stride 0", lambda: tdp(replan_stride=0), ("replan_stride",)),
         ("TDP replan_stride with replan_depth", lambda: tdp(replan_stride=2, replan_depth=2), ("replan_depth", "replan_stride")),
+        ("TDP spread_calls not above kappa", lambda: tdp(spread_calls=1), ("spread_calls", "kappa")),
         ("planner clip_denoised 0", lambda: diffuser(clip_denoised=0.0), ("clip_denoised",)),
         ("CDF normalizer fitted on NaN", lambda: fit_normalizer(torch.tensor([[0.0], [math.nan]]), "cdf"), ("NaN",)),
         ("checkpoint normalizer of an unknown kind", lambda: normalizer_from_state({"kind": "minmax"}), ("minmax",)),

@@ -189,6 +189,35 @@ def test_a_strided_replan_plans_from_noise_in_k_over_stride_calls_through_the_tr
         make_tdp(replan_stride=2, triangular="growing")
 
 
+def test_a_spread_replan_advances_a_new_plan_a_few_calls_a_decision_and_adopts_it_when_finished():
+    always = make_tdp(threshold=float("-inf"), spread_calls=5)  # K = 8: the new plan needs 2 decisions
+    td, steps = None, []
+    for t in range(5):
+        nxt = TensorDict({"observation": torch.randn(1, OBS), "is_init": torch.full((1, 1), t == 0),
+                          "previous_reward": torch.zeros(1, 1)}, [1])
+        if td is not None:
+            nxt.update(td["next"].select("planner"))
+        always.denoiser.levels.clear()
+        td = always(nxt)
+        steps.append((bool(td["planner", "replanned"]), int(td["planner", "denoise_steps"]),
+                      int(td["next", "planner", "pending_level"]), [lv[0].tolist() for lv in always.denoiser.levels]))
+        if steps[-1][0]:  # an adopted plan starts from the observation it was last conditioned on
+            torch.testing.assert_close(td["next", "planner", "plans"][0, :, 0, :OBS], nxt["observation"].expand(2, OBS))
+    assert [(r, c, lv) for r, c, lv, _ in steps] == [(True, K, 0), (False, 1 + 5, 3), (True, 1 + 4, 0),
+                                                     (False, 1 + 5, 3), (True, 1 + 4, 0)]
+    started, finished = steps[1][3][1:], steps[2][3][1:]  # after the refinement's call
+    assert started == [[min(c + i, K) for i in range(H)] for c in (8, 7, 6, 5, 4)]  # from noise down to start level 3
+    assert finished == [[min(c + i, K) for i in range(H)] for c in (4, 3, 2, 1)]  # shifted up to 4, down to 0: 4 calls
+    family = LevelSampler(H, K, 1, layout="temporal")
+    assert all(family.contains(torch.tensor(lv)) for _, _, _, levels in steps for lv in levels)
+    with pytest.raises(ValueError, match="spread_calls must exceed kappa"):
+        make_tdp(spread_calls=1)
+    with pytest.raises(ValueError, match="needs replan='value'"):
+        make_tdp(spread_calls=3, replan="interval")
+    with pytest.raises(ValueError, match="TDP_Inv"):
+        make_tdp(spread_calls=3, inverse_dynamics=InverseDynamics(OBS, ACT, hidden_dim=8), kappa=2)
+
+
 def test_replanning_thresholds_and_interval():
     always = _decide(make_tdp(threshold=float("-inf")), 5)
     assert all(r for r, _, _ in always)

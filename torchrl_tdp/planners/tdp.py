@@ -7,7 +7,16 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_tdp.diffusion import Stage, derive_kappa, plan_levels, refinement_schedule, triangular_schedule
+from torchrl_tdp.diffusion import (
+    Stage,
+    condition_first_state,
+    derive_kappa,
+    plan_levels,
+    refinement_schedule,
+    reverse_step,
+    temporal_levels,
+    triangular_schedule,
+)
 from torchrl_tdp.envs.transforms import PreviousReward
 from torchrl_tdp.planners.base import DIAGNOSTIC_KEYS, DiffusionPlannerBase
 
@@ -49,6 +58,14 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
     replans holds a batch back less. ``replan_stride`` (not in the paper; 1 is the paper's) makes
     it a triangular plan from noise whose start level falls ``replan_stride`` levels a call
     (``ceil(K / replan_stride)`` calls, the same layouts); the episode's first plan keeps ``K``.
+
+    ``spread_calls`` (not in the paper; ``None`` is the paper's replanning; TDP's state-action
+    plans only) spreads a replan over the next decisions: the env keeps acting from its refined
+    plan while a new plan from noise advances ``spread_calls`` calls a decision, shifted by one
+    position each decision like a refinement and conditioned on each new observation; it replaces
+    the carried plans when it reaches the finished layout, after ``ceil((K - spread_calls) /
+    (spread_calls - kappa)) + 1`` decisions. An env that replans then holds a batch back by at most
+    ``spread_calls`` calls a decision instead of ``K`` once.
 
     ``inverse_input`` (TDP_Inv with an inverse dynamics of ``context >= 2``; not in the paper):
     ``"plan"`` (the default) feeds it the finished plan's states as they are, the ones after
@@ -103,6 +120,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         refine_depth: int = 0,
         replan_depth: int | None = None,
         replan_stride: int = 1,
+        spread_calls: int | None = None,
         ranking: str = "final",
         inverse_input: str = "plan",
         **kwargs,
@@ -112,6 +130,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         if ranking not in RANKINGS:
             raise ValueError(f"unknown ranking {ranking!r}: expected one of {RANKINGS}")
         self.replan = replan
+        self.spread_calls = spread_calls  # before the base class reads the state's shapes
         self.reward_key = reward_key
         self.ranking = ranking
         super().__init__(*args, top_m=top_m, **kwargs)
@@ -155,6 +174,16 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         if replan_depth is not None and replan_stride != 1:
             raise ValueError("replan_depth (a warm replan) and replan_stride (a strided one from noise) are two "
                              "kinds of replan: set one of them")
+        if spread_calls is not None:
+            if spread_calls <= kappa:
+                raise ValueError(f"spread_calls must exceed kappa = {kappa} (each decision shifts the new plan "
+                                 f"{kappa} level(s) back up), got {spread_calls}")
+            if self.positions_per_level != 1:
+                raise ValueError("spread_calls is defined for TDP's state-action plans (one position a level), not "
+                                 "TDP_Inv's pairs")
+            if replan_depth is not None or replan_stride != 1 or replan != "value":
+                raise ValueError("spread_calls spreads the paper's replan from noise on the value criterion: it "
+                                 "needs replan='value' and does not combine with replan_depth or replan_stride")
         self.replan_depth = replan_depth
         self.replan_stride = replan_stride
         if replan_depth is not None:
@@ -165,6 +194,18 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
             self.replan_stages = None  # the paper's: a triangular plan like the episode's first
         self.register_buffer("final_levels", plan_levels(*args), persistent=False)
         self._state_level = max(int(self.final_levels[1]), 1) if self.horizon > 1 else 1
+
+    @property
+    def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        shapes = super()._state_shapes
+        if self.spread_calls is None:
+            return shapes
+        # the new plan being spread, its M candidates, and its start level c (0: none pending)
+        return {**shapes, "pending_plans": (self.num_candidates, self.horizon, self.transition_dim), "pending_level": (1,)}
+
+    @property
+    def _state_dtypes(self) -> dict[str, torch.dtype]:
+        return {**super()._state_dtypes, "pending_level": torch.int64}
 
     def _extra_in_keys(self):
         return [self.reward_key] if self.replan == "value" else []
@@ -234,6 +275,58 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
         return self._denoise_and_select(x, [self.refinement if stage is None else stage], obs)
 
+    def _advance_pending(
+        self, obs: torch.Tensor, x: torch.Tensor, start: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Up to ``spread_calls`` denoising calls on new plans ``x [N * M, H, D]`` at temporal layouts of start
+        level ``start [N]``, each stopping at level 0; returns the plans, their start levels after ``[N]`` and
+        the calls made (fewer when every plan is finished sooner)."""
+        state = obs.repeat_interleave(self.num_candidates, dim=0)
+        rows = start.repeat_interleave(self.num_candidates)
+        end = (rows - self.spread_calls).clamp(min=0)
+        x = condition_first_state(x, state)
+        args = (self.horizon, self.kappa, self.num_steps, self.positions_per_level)
+        for call in range(self.spread_calls):
+            levels = temporal_levels(torch.maximum(rows - call, end).cpu(), *args).to(x.device)
+            next_levels = temporal_levels(torch.maximum(rows - call - 1, end).cpu(), *args).to(x.device)
+            top_moving_level = int(torch.where(next_levels < levels, levels, 0).max())
+            if top_moving_level == 0:  # every plan is finished
+                return x, end[:: self.num_candidates], call
+            guide = self.guide if self._has_gradient(top_moving_level) else None
+            x, _ = reverse_step(
+                self.denoiser, self.schedule, x, levels, next_levels,
+                condition=lambda z: condition_first_state(z, state), value_fn=self.value_network, guide=guide,
+                sampler=self.sampler, eta=self.eta, prediction=self.prediction, clip_denoised=self.clip_denoised,
+                noise_scale=self.noise_scale, generator=self._generator, validate=False,
+            )
+        return x, end[:: self.num_candidates], self.spread_calls
+
+    def _spread(self, obs, state, starting, is_init, plans, values, calls, replanned) -> tuple[torch.Tensor, torch.Tensor]:
+        """Advance every env's pending plan (``starting [N]`` ones from noise; none at an episode start), and
+        adopt the finished ones. Updates ``plans``, ``values``, ``calls``, ``replanned`` in place; returns the
+        pending plans and their levels."""
+        level = torch.where(is_init, 0, state["pending_level"].reshape(-1))
+        pending_plans = state["pending_plans"].clone()
+        idx = ((level > 0) | starting).nonzero().squeeze(-1)  # one host sync: the envs with a plan to advance
+        if not idx.numel():
+            return pending_plans, level
+        n, m, h, d = idx.numel(), self.num_candidates, self.horizon, self.transition_dim
+        x = pending_plans[idx].reshape(n * m, h, d)
+        x = torch.cat([x[:, 1:], self._noise(n * m, 1, d, like=x)], dim=1)  # shifted by one, noise appended
+        fresh = starting[idx]
+        x = torch.where(fresh.repeat_interleave(m).view(-1, 1, 1), self._noise(n * m, h, d, like=x), x)
+        start = torch.where(fresh, self.num_steps, (level[idx] + self.kappa).clamp(max=self.num_steps))
+        x, end, made = self._advance_pending(obs[idx], x, start)
+        pending_plans[idx] = x.reshape(n, m, h, d)
+        level[idx] = end
+        calls[idx] += made
+        done = idx[end == 0]  # one host sync: the envs whose new plan is finished
+        if done.numel():
+            finished = pending_plans[done].reshape(-1, h, d)
+            plans[done], values[done] = self._select(finished, self._values(finished, self.final_levels), done.numel())
+            replanned[done] = True
+        return pending_plans, level
+
     def _plan(self, obs, is_init, state, tensordict: TensorDictBase):
         n = obs.shape[0]
         carried = state["plans"]
@@ -264,7 +357,14 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
                     raise ValueError(f"reward {self.reward_key!r} contains NaN or infinite values")
                 criterion[idx] = last_value[idx] - reward * self.reward_scale - self.gamma * new_values[:, 0]
                 replanned[idx] = criterion[idx] > self.threshold
-        fresh = replanned if self.replan_stages is None else replanned & is_init
+        spread = {}
+        if self.spread_calls is not None:  # the criterion starts a new plan; the env acts on from its refined one
+            idle = state["pending_level"].reshape(n) == 0
+            starting = replanned & ~is_init & idle
+            replanned &= is_init
+            pending_plans, pending_level = self._spread(obs, state, starting, is_init, plans, values, calls, replanned)
+            spread = {"pending_plans": pending_plans, "pending_level": pending_level.unsqueeze(-1)}
+        fresh = replanned if self.replan_stages is None and self.spread_calls is None else replanned & is_init
         idx = fresh.nonzero().squeeze(-1)
         if idx.numel():
             plans[idx], values[idx] = self._triangular(obs[idx])
@@ -285,6 +385,7 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
             "plan_values": values,
             "last_value": values[:, :1],
             "steps_since_replan": steps_since.unsqueeze(-1),
+            **spread,
         }
         diagnostics = {"replanned": replanned, "denoise_steps": calls, "value": values[:, 0], "criterion": criterion}
         return action, new_state, diagnostics

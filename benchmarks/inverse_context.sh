@@ -7,7 +7,7 @@
 # at the unfinished step. Give the cells to run as arguments (default: all four below, in order);
 # INVERSE_DRAWS="2 3" adds draws 2 and 3 of context 2 and of its control (retraining seeds 1 and 2);
 # INVERSE_DENOISED="2" evaluates context 2 of draw 2 acting on the denoiser's clean estimate of the finished plan
-# (planners.tdp.inverse_input=denoised).
+# (planners.tdp.inverse_input=denoised); INVERSE_LONG_STEPS=160000 retrains the context-1 control that long.
 #   nohup bash benchmarks/inverse_context.sh hopper_medium_replay > runs/inverse/chain.log 2>&1 &
 # Results: runs/inverse/<task>-s<seed>/eval_<original|context1|context2|context2_matched>/results.json (BENCHMARKS.md,
 # "TDP_Inv with an inverse dynamics that reads the state after next"). A row already in
@@ -55,6 +55,10 @@ for task in "${tasks[@]}"; do
     retrain "context1_draw$k" 1 --seed $((k - 1))
     evaluate "context1_draw$k" "$dir/context1_draw$k.pt" 1
   done
+  if [ -n "${INVERSE_LONG_STEPS:-}" ]; then  # the context-1 retraining, INVERSE_LONG_STEPS steps instead of 40k
+    retrain context1_long 1 --steps "$INVERSE_LONG_STEPS"
+    evaluate context1_long "$dir/context1_long.pt" 1
+  fi
   for k in ${INVERSE_DENOISED:-}; do  # context 2 of draw k acting on the denoiser's clean estimate of the plan
     retrain "context2_draw$k" 2 --seed $((k - 1))
     evaluate "context2_draw${k}_denoised" "$dir/context2_draw$k.pt" 2 planners.tdp.inverse_input=denoised

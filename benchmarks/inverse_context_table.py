@@ -22,14 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 DRAWS = (2, 3)  # further retrainings (seeds 1, 2) of the control and of context 2
 VARIANTS = ("original", "context1", "context2", "context2_matched",
             *(f"context{c}_draw{k}" for k in DRAWS for c in (1, 2)),
-            *(f"context2_draw{k}_denoised" for k in DRAWS))
+            *(f"context2_draw{k}_denoised" for k in DRAWS), "context1_long")
 LABELS = {"original": "its own I(s_t, s_t+1)", "context1": "I(s_t, s_t+1), retrained",
           "context2": "I(s_t, s_t+1, s_t+2), retrained",
           "context2_matched": "I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level",
           **{f"context1_draw{k}": f"I(s_t, s_t+1), retrained, draw {k}" for k in DRAWS},
           **{f"context2_draw{k}": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}" for k in DRAWS},
           **{f"context2_draw{k}_denoised": f"I(s_t, s_t+1, s_t+2), retrained, draw {k}, on the denoised plan"
-             for k in DRAWS}}
+             for k in DRAWS},
+          "context1_long": "I(s_t, s_t+1), retrained 4x longer (160k steps)"}
 
 
 def _draw(variant: str) -> str:
@@ -38,7 +39,10 @@ def _draw(variant: str) -> str:
 
 
 def control_of(variant: str) -> str | None:
-    """The context-1 retraining a context-2 variant pairs with: the one of the same draw."""
+    """The context-1 retraining a variant pairs with: the one of the same draw (of the same length for the
+    longer one)."""
+    if variant == "context1_long":
+        return "context1"
     return "context1" + _draw(variant) if variant.startswith("context2") else None
 
 

@@ -785,6 +785,7 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
     write("context1_draw2", [0.0, 10.0, 20.0])
     write("context2_draw2", [10.0, 10.0, 40.0])
     write("context2_draw2_denoised", [40.0, 10.0, 40.0])
+    write("context1_long", [20.0, 30.0, 30.0])
     kept = tmp_path / "kept.json"  # a row measured earlier, its run folder gone, and one that a new run replaces
     kept.write_text(json.dumps({"hopper_medium-s1": {"rows": {
         "context2": {"returns": [20.0, 30.0, 40.0], "ref_scores": [0.0, 100.0], "score_mean": 30.0, "score_se": 0.0,
@@ -793,7 +794,8 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
                      "denoise_steps_per_decision": 2.5, "replan_interval": 30.0}}}}))
     cells = collect(tmp_path, kept=kept)
     assert list(cells["hopper_medium-s1"]["rows"]) == ["original", "context1", "context2", "context2_matched",
-                                                       "context1_draw2", "context2_draw2", "context2_draw2_denoised"]
+                                                       "context1_draw2", "context2_draw2", "context2_draw2_denoised",
+                                                       "context1_long"]
     assert cells["hopper_medium-s1"]["rows"]["context1"]["returns"] == [10.0, 30.0, 30.0]
     assert cells["hopper_medium-s1"]["tdp_cell"]["episodes"] == 15  # TDP's Table 1 cell of the same task and seed
     rows = {line.split(" | ")[1]: line.split(" | ") for line in table(cells).splitlines()[2:]}
@@ -802,6 +804,7 @@ def test_the_inverse_context_table_pairs_each_variant_with_the_models_own_and_th
     matched = rows["I(s_t, s_t+1, s_t+2), retrained with s_t+2 at its plan level"]
     assert matched[6:8] == ["+10.0 ± 0.0", "+3.3 ± 3.3"]  # vs context 1: 10, 10, 10; vs context 2: 0, 10, 0
     assert rows["I(s_t, s_t+1, s_t+2), retrained, draw 2"][6:8] == ["+10.0 ± 5.8", "-"]  # vs its draw's control: 10, 0, 20
+    assert rows["I(s_t, s_t+1), retrained 4x longer (160k steps)"][6] == "+3.3 ± 3.3"  # vs the 40k control: 10, 0, 0
     denoised = rows["I(s_t, s_t+1, s_t+2), retrained, draw 2, on the denoised plan"]
     assert denoised[6:8] == ["+20.0 ± 11.5", "+10.0 ± 10.0"]  # vs its draw's control: 40, 0, 20; vs on the plan: 30, 0, 0
     from inverse_context_table import plot

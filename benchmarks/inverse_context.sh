@@ -47,6 +47,10 @@ for task in "${tasks[@]}"; do
   retrain context1 1
   evaluate context1 "$dir/context1.pt" 1
   evaluate original "$source" 1  # on this machine kind the Table 1 cell's own episodes, to the bit
+  if [ -n "${INVERSE_LONG_STEPS:-}" ]; then  # the context-1 retraining, INVERSE_LONG_STEPS steps instead of 40k
+    retrain context1_long 1 --steps "$INVERSE_LONG_STEPS"
+    evaluate context1_long "$dir/context1_long.pt" 1
+  fi
   retrain context2_matched 2 --noise-matched  # s_t+2 trained at the noise level the plan holds it
   evaluate context2_matched "$dir/context2_matched.pt" 2
   for k in ${INVERSE_DRAWS:-}; do  # further draws of context 2 and its control: retraining seeds k - 1
@@ -55,10 +59,6 @@ for task in "${tasks[@]}"; do
     retrain "context1_draw$k" 1 --seed $((k - 1))
     evaluate "context1_draw$k" "$dir/context1_draw$k.pt" 1
   done
-  if [ -n "${INVERSE_LONG_STEPS:-}" ]; then  # the context-1 retraining, INVERSE_LONG_STEPS steps instead of 40k
-    retrain context1_long 1 --steps "$INVERSE_LONG_STEPS"
-    evaluate context1_long "$dir/context1_long.pt" 1
-  fi
   for k in ${INVERSE_DENOISED:-}; do  # context 2 of draw k acting on the denoiser's clean estimate of the plan
     retrain "context2_draw$k" 2 --seed $((k - 1))
     evaluate "context2_draw${k}_denoised" "$dir/context2_draw$k.pt" 2 planners.tdp.inverse_input=denoised

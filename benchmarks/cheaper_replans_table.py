@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from torchrl_tdp.evaluation import paired_difference
+from chain_tables import paired_cell, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "cheaper_replans_hopper_medium.json"
@@ -43,7 +43,7 @@ def table(rows: dict) -> str:
     control = rows.get(CONTROL)
     for variant, row in rows.items():
         name, calls = VARIANTS[variant]
-        paired = "-" if variant == CONTROL or control is None else "{:+.1f} ± {:.1f}".format(*paired_difference(row, control))
+        paired = "-" if variant == CONTROL else paired_cell(row, control)
         lines.append(f"| {name} | {calls} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | {paired} | "
                      f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.1f} |")
     return "\n".join(lines)
@@ -51,9 +51,7 @@ def table(rows: dict) -> str:
 
 def main() -> dict:
     rows = collect()
-    print(table(rows))
-    RESULTS.write_text(json.dumps(rows, indent=1))
-    print(f"[cheaper_replans_table] {RESULTS}")
+    publish("cheaper_replans_table", table(rows), rows, RESULTS)
     return rows
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from torchrl_tdp.evaluation import paired_difference
+from chain_tables import paired_cell, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "dd_ref_departures.json"
@@ -55,7 +55,7 @@ def table(rows: dict, cells: Path = CELLS) -> str:
             base = rows.get(BASE[variant], {}).get(f"n{n}") if variant in BASE else ref
             if f"n{n}" in by_n:
                 row = by_n[f"n{n}"]
-                paired = "-" if base is None else "{:+.1f} ± {:.1f}".format(*paired_difference(row, base))
+                paired = paired_cell(row, base)
                 lines.append(f"| `dd_ref` with {VARIANTS[variant]} | {n} | {len(row['returns'])} | {row['score_mean']:.1f} ± "
                              f"{row['score_se']:.1f} | {row['episode_length_mean']:.0f} | {paired} |")
     return "\n".join(lines)
@@ -63,9 +63,7 @@ def table(rows: dict, cells: Path = CELLS) -> str:
 
 def main() -> dict:
     rows = collect()
-    print(table(rows))
-    RESULTS.write_text(json.dumps(rows, indent=1))
-    print(f"[dd_ref_departures_table] {RESULTS}")
+    publish("dd_ref_departures_table", table(rows), rows, RESULTS)
     return rows
 
 

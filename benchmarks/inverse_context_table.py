@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from torchrl_tdp.evaluation import paired_difference
+from chain_tables import paired_cell, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,10 +54,6 @@ def clean_trained_of(variant: str) -> str | None:
     return None
 
 
-def _fmt(pair: tuple[float, float] | None) -> str:
-    return "-" if pair is None else f"{pair[0]:+.1f} ± {pair[1]:.1f}"
-
-
 RESULTS = ROOT / "benchmarks" / "results" / "tdp_inv_inverse_context.json"
 KEEP = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "replan_interval",
         "decisions_per_s", "episode_length_mean", "cpu")
@@ -90,15 +86,13 @@ def table(cells: dict) -> str:
     for name, cell in cells.items():
         rows, tdp = cell["rows"], cell["tdp_cell"]
         for variant, row in rows.items():
-            own = paired_difference(row, rows["original"]) if "original" in rows and variant != "original" else None
-            control = control_of(variant)
-            c1 = paired_difference(row, rows[control]) if control in rows else None
-            twin = clean_trained_of(variant)
-            c2 = paired_difference(row, rows[twin]) if twin in rows else None
+            own = paired_cell(row, rows.get("original") if variant != "original" else None)
+            c1 = paired_cell(row, rows.get(control_of(variant)))
+            c2 = paired_cell(row, rows.get(clean_trained_of(variant)))
             lines.append(
                 f"| {name} | {LABELS[variant]} | {row['score_mean']:.1f} ± {row['score_se']:.1f} | "
-                f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.0f} | {_fmt(own)} | {_fmt(c1)} | "
-                f"{_fmt(c2)} | {_fmt(paired_difference(row, tdp) if tdp else None)} |")
+                f"{row['denoise_steps_per_decision']:.2f} | {row['replan_interval']:.0f} | {own} | {c1} | "
+                f"{c2} | {paired_cell(row, tdp)} |")
         if tdp:
             lines.append(f"| {name} | TDP's Table 1 cell (state-action plans) | {tdp['score_mean']:.1f} ± "
                          f"{tdp['score_se']:.1f} | {tdp['denoise_steps_per_decision']:.2f} | "
@@ -137,11 +131,9 @@ def plot(cells: dict, path: Path) -> Path:
 
 def main() -> dict:
     cells = collect()
-    print(table(cells))
-    RESULTS.write_text(json.dumps({name: {"task": c["task"], "seed": c["seed"],
-                                          "command": "bash benchmarks/inverse_context.sh", "rows": c["rows"]}
-                                   for name, c in cells.items()}, indent=1))
-    print(f"[inverse_context_table] {RESULTS}, {plot(cells, RESULTS.with_suffix('.png'))}")
+    publish("inverse_context_table", table(cells), {name: {"task": c["task"], "seed": c["seed"], "command":
+            "bash benchmarks/inverse_context.sh", "rows": c["rows"]} for name, c in cells.items()}, RESULTS)
+    print(f"[inverse_context_table] {plot(cells, RESULTS.with_suffix('.png'))}")
     return cells
 
 

@@ -6,7 +6,7 @@
 # plan re-noised (`planners.tdp.replan_depth` 9 and 4: 10 and 5 calls); and ranking by the last guidance step's J
 # (`planners.tdp.ranking=guide`, no value call, at its own calibrated threshold 3.657: 5 episodes of seed 100000
 # at threshold inf, q95, as the harness calibrates); and the paper's replan spread over the next decisions
-# (`planners.tdp.spread_calls=5`: 5 calls a decision, the env acting from its refined plan meanwhile). One after
+# (`planners.tdp.spread_calls` 5 and 10: calls a decision, the env acting from its refined plan meanwhile). One after
 # another; a killed chain
 # resumes each evaluation at its first unfinished round; a row already in
 # benchmarks/results/cheaper_replans_hopper_medium.json is not run again.
@@ -27,7 +27,8 @@ for spec in "paper $T=3.4069595336914062" "stride2 $T=3.4069595336914062 planner
             "warm9 $T=3.4069595336914062 planners.tdp.replan_depth=9" \
             "warm4 $T=3.4069595336914062 planners.tdp.replan_depth=4" \
             "guide $T=3.6567928791046143 planners.tdp.ranking=guide" \
-            "spread5 $T=3.4069595336914062 planners.tdp.spread_calls=5"; do
+            "spread5 $T=3.4069595336914062 planners.tdp.spread_calls=5" \
+            "spread10 $T=3.4069595336914062 planners.tdp.spread_calls=10"; do
   set -- $spec
   variant=$1; shift
   if measured; then continue; fi

@@ -20,7 +20,8 @@ VARIANTS = {"paper": ("the paper's replan (triangular plan from noise)", 20),
             "warm9": ("warm replan, the carried plan re-noised, `replan_depth=9`", 10),
             "warm4": ("warm replan, the carried plan re-noised, `replan_depth=4`", 5),
             "guide": ("the paper's replan, ranked by the guidance step's J, `ranking=guide`", 20),
-            "spread5": ("the paper's replan spread over 5 decisions, `spread_calls=5`", 24)}
+            "spread5": ("the paper's replan spread over 5 decisions, `spread_calls=5`", 24),
+            "spread10": ("the paper's replan spread over 3 decisions, `spread_calls=10`", 22)}
 CONTROL = "paper"
 KEEP = ("score_mean", "score_se", "returns", "ref_scores", "denoise_steps_per_decision", "decisions_per_s",
         "replan_interval", "episode_length_mean", "cpu")

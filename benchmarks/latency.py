@@ -183,10 +183,11 @@ def measure(args: argparse.Namespace, n: int) -> dict:
     common = {"num_candidates": m, "guide": guide}
     planners = {}
     covered = plan_action_steps(model_cfg["horizon"], bool(model_cfg.get("states_only")))
+    replanning = {"replan_depth": args.replan_depth, "replan_stride": args.replan_stride,
+                  "spread_calls": args.spread_calls, "ranking": args.ranking}  # TDP's, in the rollouts and the JSON
     for name, options in PLANNERS.items():
         extra = {"top_m": top_m, "threshold": threshold, "gamma": cfg["dataset"]["discount"],
-                 "replan_depth": args.replan_depth, "replan_stride": args.replan_stride,
-                 "spread_calls": args.spread_calls, "ranking": args.ranking} if name == "tdp" else {}
+                 **replanning} if name == "tdp" else {}
         if name == "diffuser_interval":  # 8, or the whole plan of a shorter one
             extra = {"replan_interval": min(options["replan_interval"], covered)}
         planners[name] = make_planner({**options, **common, **extra}, models, model_cfg, obs_norm, act_norm).to(device)
@@ -271,9 +272,7 @@ def measure(args: argparse.Namespace, n: int) -> dict:
     out = {"checkpoint": str(args.checkpoint), "num_steps": model_cfg["num_steps"], "horizon": model_cfg["horizon"],
            "kappa": tdp.kappa, "states_only": tdp.states_only,
            "candidates": m, "envs": n, "threads": args.threads, "device": str(device), "repeats": args.repeats,
-           "threshold": threshold, "replan_depth": args.replan_depth, "replan_stride": args.replan_stride,
-           "spread_calls": args.spread_calls, "ranking": args.ranking,
-           "latency_s": results, "summary": summary}
+           "threshold": threshold, **replanning, "latency_s": results, "summary": summary}
     return out
 
 

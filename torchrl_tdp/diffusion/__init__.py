@@ -16,6 +16,7 @@ from torchrl_tdp.diffusion.layouts import (
 )
 from torchrl_tdp.diffusion.sampling import (
     GuideConfig,
+    clean_estimate,
     condition_first_state,
     reverse_step,
     value_and_grad,
@@ -30,6 +31,7 @@ __all__ = [
     "Stage",
     "TRIANGULAR_MODES",
     "check_temporal_layout",
+    "clean_estimate",
     "condition_first_state",
     "cosine_beta_schedule",
     "denoising_path",

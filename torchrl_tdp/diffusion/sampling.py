@@ -132,16 +132,8 @@ def reverse_step(
             x = condition(x + guide.scale * grad * guided)
         if guide.apply_to == "mean":
             x, shift = x_unguided, x - x_unguided
-    with torch.no_grad():
-        out = denoiser(x, levels)
-    if prediction == "epsilon":
-        x0 = schedule.predict_x0(x, levels, out, validate)
-    elif prediction == "x0":
-        x0 = out
-    else:
-        raise ValueError(f"unknown prediction {prediction!r}: expected 'epsilon' or 'x0'")
-    if clip_denoised is not None:
-        x0 = x0.clamp(-clip_denoised, clip_denoised)
+    x0 = clean_estimate(denoiser, schedule, x, levels, prediction=prediction, clip_denoised=clip_denoised,
+                        validate=validate)
     noise = noise_scale * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
     if sampler == "ddpm":
         mean, var = schedule.posterior(x0, x, levels, next_levels, validate)
@@ -157,6 +149,39 @@ def reverse_step(
     if shift is not None:
         x_next = x_next + shift
     return condition(torch.where(moving, x_next, x)), values
+
+
+def clean_estimate(
+    denoiser: Network,
+    schedule: DiffusionSchedule,
+    x: torch.Tensor,
+    levels: torch.Tensor,
+    *,
+    prediction: str = "epsilon",
+    clip_denoised: float | None = None,
+    validate: bool = True,
+) -> torch.Tensor:
+    """The denoiser's estimate of the clean plan ``x0_hat [B, T, D]`` from ``x`` at ``levels`` (one call, no
+    gradient): its output itself (``prediction="x0"``) or the one its predicted noise implies, clamped to
+    ``[-clip_denoised, clip_denoised]`` when that is given.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tdp.diffusion import DiffusionSchedule, clean_estimate
+        >>> x0 = clean_estimate(lambda x, levels: x, DiffusionSchedule(4), torch.ones(1, 2, 3), torch.zeros(2, dtype=torch.long),
+        ...                     prediction="x0", clip_denoised=0.5)
+        >>> x0.unique().tolist()
+        [0.5]
+    """
+    with torch.no_grad():
+        out = denoiser(x, levels)
+    if prediction == "epsilon":
+        x0 = schedule.predict_x0(x, levels, out, validate)
+    elif prediction == "x0":
+        x0 = out
+    else:
+        raise ValueError(f"unknown prediction {prediction!r}: expected 'epsilon' or 'x0'")
+    return x0 if clip_denoised is None else x0.clamp(-clip_denoised, clip_denoised)
 
 
 def condition_first_state(x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:

@@ -9,11 +9,10 @@ from tensordict.utils import NestedKey
 
 from torchrl_tdp.diffusion import (
     Stage,
-    condition_first_state,
+    clean_estimate,
     derive_kappa,
     plan_levels,
     refinement_schedule,
-    reverse_step,
     temporal_levels,
     triangular_schedule,
 )
@@ -246,12 +245,8 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
 
     def _act(self, plan: torch.Tensor) -> torch.Tensor:
         if self.inverse_input == "denoised":
-            levels = self.final_levels.expand(plan.shape[:-1])
-            with torch.no_grad():
-                out = self.denoiser(plan, levels)
-            clean = out if self.prediction == "x0" else self.schedule.predict_x0(plan, levels, out, validate=False)
-            if self.clip_denoised is not None:
-                clean = clean.clamp(-self.clip_denoised, self.clip_denoised)
+            clean = clean_estimate(self.denoiser, self.schedule, plan, self.final_levels.expand(plan.shape[:-1]),
+                                   prediction=self.prediction, clip_denoised=self.clip_denoised, validate=False)
             plan = torch.where((self.final_levels > 0).view(1, -1, 1), clean, plan)
         return super()._act(plan)
 
@@ -275,31 +270,20 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         x = plans[:, :, 1:].repeat_interleave(repeats, dim=1).reshape(n * self.num_candidates, self.horizon - 1, -1)
         return self._denoise_and_select(x, [self.refinement if stage is None else stage], obs)
 
-    def _advance_pending(
-        self, obs: torch.Tensor, x: torch.Tensor, start: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """Up to ``spread_calls`` denoising calls on new plans ``x [N * M, H, D]`` at temporal layouts of start
-        level ``start [N]``, each stopping at level 0; returns the plans, their start levels after ``[N]`` and
-        the calls made (fewer when every plan is finished sooner)."""
-        state = obs.repeat_interleave(self.num_candidates, dim=0)
-        rows = start.repeat_interleave(self.num_candidates)
-        end = (rows - self.spread_calls).clamp(min=0)
-        x = condition_first_state(x, state)
+    def _spread_stage(self, start: torch.Tensor) -> Stage:
+        """The next decision's walk of pending plans at temporal layouts of start level ``start [B]`` (one row a
+        plan): up to ``spread_calls`` calls, each lowering every row one level until it reaches 0, fewer when
+        every row gets there sooner. Its steps hold one layout a row, ``[B, H]``."""
         args = (self.horizon, self.kappa, self.num_steps, self.positions_per_level)
+        end = (start - self.spread_calls).clamp(min=0)
+        steps = []
         for call in range(self.spread_calls):
-            levels = temporal_levels(torch.maximum(rows - call, end).cpu(), *args).to(x.device)
-            next_levels = temporal_levels(torch.maximum(rows - call - 1, end).cpu(), *args).to(x.device)
-            top_moving_level = int(torch.where(next_levels < levels, levels, 0).max())
-            if top_moving_level == 0:  # every plan is finished
-                return x, end[:: self.num_candidates], call
-            guide = self.guide if self._has_gradient(top_moving_level) else None
-            x, _ = reverse_step(
-                self.denoiser, self.schedule, x, levels, next_levels,
-                condition=lambda z: condition_first_state(z, state), value_fn=self.value_network, guide=guide,
-                sampler=self.sampler, eta=self.eta, prediction=self.prediction, clip_denoised=self.clip_denoised,
-                noise_scale=self.noise_scale, generator=self._generator, validate=False,
-            )
-        return x, end[:: self.num_candidates], self.spread_calls
+            levels = temporal_levels(torch.maximum(start - call, end), *args)
+            next_levels = temporal_levels(torch.maximum(start - call - 1, end), *args)
+            if not bool((next_levels < levels).any()):  # every plan is finished
+                break
+            steps.append((levels, next_levels))
+        return Stage(0, steps)
 
     def _spread(self, obs, state, starting, is_init, plans, values, calls, replanned) -> tuple[torch.Tensor, torch.Tensor]:
         """Advance every env's pending plan (``starting [N]`` ones from noise; none at an episode start), and
@@ -316,10 +300,12 @@ class TemporalDiffusionPlanner(DiffusionPlannerBase):
         fresh = starting[idx]
         x = torch.where(fresh.repeat_interleave(m).view(-1, 1, 1), self._noise(n * m, h, d, like=x), x)
         start = torch.where(fresh, self.num_steps, (level[idx] + self.kappa).clamp(max=self.num_steps))
-        x, end, made = self._advance_pending(obs[idx], x, start)
+        stage = self._spread_stage(start.repeat_interleave(m).cpu())
+        x, _ = self._run_stages(x, [stage], obs[idx])
         pending_plans[idx] = x.reshape(n, m, h, d)
+        end = (start - self.spread_calls).clamp(min=0)
         level[idx] = end
-        calls[idx] += made
+        calls[idx] += len(stage.steps)
         done = idx[end == 0]  # one host sync: the envs whose new plan is finished
         if done.numel():
             finished = pending_plans[done].reshape(-1, h, d)
